@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.config import ExperimentConfig, load_config
-from app.stick.simulated import PilotScript
+from app.run.pilot_script import PilotScript
 
 
 def _script(seed: int, G: float = 2.94) -> PilotScript:

@@ -101,7 +101,7 @@ def register(subparsers: Any) -> None:
 
 def _pilot_source(args: argparse.Namespace) -> Any:
     from app.config import ExperimentConfig, load_config
-    from app.stick.simulated import PilotScript
+    from app.run.pilot_script import PilotScript
 
     exp = load_config(ExperimentConfig)
     return PilotScript(

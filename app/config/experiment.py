@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
-from app.dynamics.forcing import A_T_RAD, BASE_PERIOD_S, N_T, REALIZATION_PHASES
+from app.seed_tables import A_T_RAD, BASE_PERIOD_S, N_T, REALIZATION_PHASES
 
 _STRICT = ConfigDict(extra="forbid")
 

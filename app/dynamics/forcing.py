@@ -13,6 +13,15 @@ from functools import cached_property
 
 import numpy as np
 
+# the seed's tables live in the leaf module; re-exported here for the dynamics' users
+from app.seed_tables import (
+    A_T_RAD,
+    BASE_PERIOD_S,
+    N_T,
+    REALIZATION_PHASES,
+    TRAINING_REALIZATION,
+)
+
 __all__ = [
     "A_T_RAD",
     "BASE_PERIOD_S",
@@ -21,39 +30,6 @@ __all__ = [
     "TRAINING_REALIZATION",
     "ForcingFunction",
 ]
-
-#: Integer frequency multiples n_t of the base frequency (seed Table 2).
-N_T: tuple[int, ...] = (2, 5, 9, 13, 19, 27, 39, 51, 67, 83)
-
-#: Amplitudes A_t [rad] (seed Table 2).
-A_T_RAD: tuple[float, ...] = (
-    2.905e-2,
-    1.916e-2,
-    1.020e-2,
-    6.032e-3,
-    3.356e-3,
-    1.983e-3,
-    1.230e-3,
-    9.331e-4,
-    7.541e-4,
-    6.674e-4,
-)
-
-#: Period T_m of the multisine [s]; w_m = 2 pi / T_m.
-BASE_PERIOD_S: float = 30.0
-
-#: Phases phi_1..phi_10 [rad] of the experiment realizations (seed Table 6).
-REALIZATION_PHASES: dict[int, tuple[float, ...]] = {
-    1: (2.8410, 3.3190, 0.7180, 0.7680, 2.9250, 5.1450, 2.0850, 0.3830, 0.7630, 3.2470),
-    2: (0.7139, 3.2003, 1.5536, 3.7235, 1.4086, 4.6871, 1.8420, 0.8073, 0.5509, 5.1815),
-    3: (4.5118, 3.4325, 5.1605, 0.8211, 2.2409, 3.7935, 2.6510, 1.3646, 2.1103, 6.2505),
-    4: (5.7206, 2.9644, 0.4830, 3.4292, 0.6900, 1.6630, 4.7891, 0.1654, 1.8372, 4.4607),
-    5: (0.1654, 5.9872, 2.9338, 4.2986, 2.3155, 1.5733, 0.3204, 4.2230, 4.6754, 5.7880),
-    6: (5.9672, 0.1799, 3.9664, 3.8851, 6.1022, 4.5394, 2.8688, 0.5136, 0.5194, 5.4870),
-}
-
-#: Realization 6 ("T" in Table 6) is used for training runs only.
-TRAINING_REALIZATION: int = 6
 
 
 @dataclass(frozen=True)

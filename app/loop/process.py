@@ -16,6 +16,7 @@ stale input, fixes tick 0's deadline a little ahead, runs, and publishes
 from __future__ import annotations
 
 import gc
+import importlib
 import multiprocessing as mp
 import os
 import signal
@@ -26,7 +27,6 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
-from app.config import ExperimentConfig, LabConfig
 from app.errors import UserError
 from app.loop.clock import MonotonicClock
 from app.loop.ring import (
@@ -40,14 +40,13 @@ from app.loop.ring import (
     STATE_RUNNING,
     StateRing,
 )
-from app.loop.rt_settings import apply_realtime, fifo_active
+from app.loop.rt_settings import RealtimeRequest, apply_realtime, fifo_active
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler
-from app.run.build import build_device, build_task
-from app.run.plan import RunPlan
-from hardware.device import DeviceError
+from app.loop.task import TrackingTask
+from hardware.device import DeviceError, InputDevice
 
-__all__ = ["LoopProcess"]
+__all__ = ["LoopBuilder", "LoopParts", "LoopProcess"]
 
 #: tick 0 is due this long after GO, so the first tick is not late by start-up work
 _START_LEAD_NS = 20_000_000
@@ -58,14 +57,45 @@ _SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass(frozen=True)
+class LoopParts:
+    """What a :class:`LoopBuilder` makes inside the loop process."""
+
+    device: InputDevice
+    task: TrackingTask
+    rate_hz: int
+    max_catchup_ticks: int
+    spin_margin_us: float
+    realtime: RealtimeRequest
+
+
+@dataclass(frozen=True)
+class LoopBuilder:
+    """A picklable recipe for the loop's parts: ``"module:function"`` and frozen arguments.
+
+    The function is imported and called in the loop process as
+    ``function(ring, *args)`` and returns :class:`LoopParts`. Like the stick
+    registry, the reference keeps this package from importing the layers that
+    know the configuration (:mod:`app.run`, :mod:`app.config`).
+    """
+
+    target: str
+    args: tuple[Any, ...] = ()
+
+    def build(self, ring: StateRing) -> LoopParts:
+        module_name, _, attr = self.target.partition(":")
+        fn = getattr(importlib.import_module(module_name), attr)
+        parts = fn(ring, *self.args)
+        if not isinstance(parts, LoopParts):
+            raise TypeError(f"{self.target} returned {type(parts).__name__}, expected LoopParts")
+        return parts
+
+
+@dataclass(frozen=True)
 class _Args:
     shm_name: str
     tick_capacity: int
     event_capacity: int
-    exp: ExperimentConfig
-    lab: LabConfig
-    plan: RunPlan
-    stick: str
+    builder: LoopBuilder
 
 
 def _main(args: _Args, conn: Connection) -> None:
@@ -81,18 +111,18 @@ def _main(args: _Args, conn: Connection) -> None:
     device = None
     rt = None
     try:
-        device = build_device(args.exp, args.lab, args.plan, args.stick)
-        task = build_task(args.exp, args.lab, args.plan, device, ring)
+        parts = args.builder.build(ring)
+        device, task = parts.device, parts.task
         # the one full collection of the run, before the device's threads exist: done
         # later it holds the GIL for 30-60 ms and starves the CAN receiver into "stale"
         gc.collect()
         device.start()
-        rt = apply_realtime(args.lab.realtime)
-        margin = args.lab.loop.spin_margin_us * 1000
+        rt = apply_realtime(parts.realtime)
+        margin = round(parts.spin_margin_us * 1000)
         if fifo_active():
             margin = min(margin, _FIFO_SPIN_NS)
         clock = MonotonicClock(margin)
-        sched = Scheduler(clock, args.lab.loop.rate_hz, args.lab.loop.max_catchup_ticks)
+        sched = Scheduler(clock, parts.rate_hz, parts.max_catchup_ticks)
         conn.send(("ready", rt.report))
         header[H_STATE] = STATE_READY
         while not header[H_GO] and not header[H_STOP]:
@@ -137,21 +167,12 @@ def _main(args: _Args, conn: Connection) -> None:
 class LoopProcess:
     """Starts and talks to the loop process (main-process side)."""
 
-    def __init__(
-        self,
-        exp: ExperimentConfig,
-        lab: LabConfig,
-        plan: RunPlan,
-        stick: str,
-        ring: StateRing,
-    ) -> None:
+    def __init__(self, builder: LoopBuilder, ring: StateRing) -> None:
         ctx = mp.get_context("spawn")
         self.ring = ring
         self._conn, child = ctx.Pipe(duplex=False)
         assert ring.name is not None
-        args = _Args(
-            ring.name, ring.layout.tick_capacity, ring.layout.event_capacity, exp, lab, plan, stick
-        )
+        args = _Args(ring.name, ring.layout.tick_capacity, ring.layout.event_capacity, builder)
         self.proc = ctx.Process(target=_main, args=(args, child), name="trackexp-loop", daemon=True)
         self.proc.start()
         child.close()

@@ -31,6 +31,7 @@ __all__ = [
     "TICK_DTYPE",
     "RingOverrun",
     "StateRing",
+    "remove_orphan_rings",
 ]
 
 TICK_DTYPE = np.dtype([(name, dt) for name, dt in TICK_DATASETS.items()])
@@ -59,10 +60,15 @@ _SHM_PREFIX = "trackexp_"
 _SHM_DIR = Path("/dev/shm")
 
 
-def _remove_orphans() -> None:
-    """Unlink rings left by a process that was killed (its pid is in the name)."""
+def remove_orphan_rings() -> list[Path]:
+    """Unlink rings left by a process that was killed (its pid is in the name).
+
+    Called on purpose by whoever starts a real-time run (never as a side effect
+    of :meth:`StateRing.create`). Returns the blocks it removed.
+    """
+    removed: list[Path] = []
     if not _SHM_DIR.is_dir():
-        return
+        return removed
     for f in _SHM_DIR.glob(f"{_SHM_PREFIX}*"):
         try:
             pid = int(f.name[len(_SHM_PREFIX) :].split("_", 1)[0])
@@ -72,8 +78,10 @@ def _remove_orphans() -> None:
             os.kill(pid, 0)
         except ProcessLookupError:
             f.unlink(missing_ok=True)
+            removed.append(f)
         except PermissionError:
             pass
+    return removed
 
 
 class RingOverrun(RuntimeError):
@@ -125,7 +133,6 @@ class StateRing:
     @classmethod
     def create(cls, tick_capacity: int, event_capacity: int = 4096) -> StateRing:
         layout = RingLayout(tick_capacity, event_capacity)
-        _remove_orphans()
         name = f"{_SHM_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
         shm = shared_memory.SharedMemory(name=name, create=True, size=layout.nbytes)
         ring = cls(shm.buf, layout, shm)

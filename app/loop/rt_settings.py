@@ -13,11 +13,25 @@ import struct
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Protocol
 
-from app.config.lab import RealtimeConfig
+__all__ = ["RealtimeRequest", "RealtimeState", "apply_realtime"]
 
-__all__ = ["RealtimeState", "apply_realtime"]
+
+class RealtimeRequest(Protocol):
+    """What the loop process may ask of the OS (the lab file's ``realtime:`` section)."""
+
+    @property
+    def sched_fifo(self) -> bool: ...
+    @property
+    def fifo_priority(self) -> int: ...
+    @property
+    def cpu_affinity(self) -> tuple[int, ...]: ...
+    @property
+    def cpu_dma_latency(self) -> bool: ...
+    @property
+    def lock_memory(self) -> bool: ...
+
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -35,7 +49,7 @@ class RealtimeState:
             self._dma = None
 
 
-def apply_realtime(cfg: RealtimeConfig) -> RealtimeState:
+def apply_realtime(cfg: RealtimeRequest) -> RealtimeState:
     """Apply what ``cfg`` asks for to the calling process."""
     st = RealtimeState()
     r = st.report

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import quad
 
+from app.seed_tables import NMS_DAMPING, NMS_FREQ_RAD_S, VAR_DYN1, VAR_DYN2
+
 __all__ = [
     "DELAY_MODELS",
     "NMS_DAMPING",
@@ -35,14 +37,6 @@ __all__ = [
     "solve_pilot_gain",
     "var_pilot",
 ]
-
-#: Neuromuscular natural frequency [rad/s] and damping (seed Table 1).
-NMS_FREQ_RAD_S: float = 15.0
-NMS_DAMPING: float = 0.7
-
-#: VAR crossover frequency [rad/s] and effective delay [s] per dynamics (seed Table 1).
-VAR_DYN1: tuple[float, float] = (3.17, 0.183)
-VAR_DYN2: tuple[float, float] = (2.80, 0.323)
 
 DELAY_MODELS: tuple[str, ...] = ("exact", "pade2")
 

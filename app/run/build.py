@@ -6,6 +6,7 @@ from app.config import ExperimentConfig, LabConfig
 from app.display.geometry import DisplayGeometry
 from app.dynamics.controlled_element import ControlledElement
 from app.dynamics.forcing import ForcingFunction
+from app.loop.process import LoopBuilder, LoopParts
 from app.loop.ring import StateRing
 from app.loop.task import TaskSpec, TrackingTask
 from app.run.plan import RunPlan
@@ -18,6 +19,8 @@ __all__ = [
     "build_forcing",
     "build_task",
     "geometry_from_lab",
+    "loop_builder",
+    "loop_parts",
     "task_spec",
 ]
 
@@ -86,6 +89,23 @@ def build_task(
         device,
         ring,
     )
+
+
+def loop_parts(
+    ring: StateRing, exp: ExperimentConfig, lab: LabConfig, plan: RunPlan, stick: str
+) -> LoopParts:
+    """The loop's parts for one run, built in the loop process (see :func:`loop_builder`)."""
+    device = build_device(exp, lab, plan, stick)
+    task = build_task(exp, lab, plan, device, ring)
+    lc = lab.loop
+    return LoopParts(
+        device, task, lc.rate_hz, lc.max_catchup_ticks, float(lc.spin_margin_us), lab.realtime
+    )
+
+
+def loop_builder(exp: ExperimentConfig, lab: LabConfig, plan: RunPlan, stick: str) -> LoopBuilder:
+    """The picklable recipe :class:`~app.loop.process.LoopProcess` builds the run from."""
+    return LoopBuilder(f"{__name__}:loop_parts", (exp, lab, plan, stick))
 
 
 def geometry_from_lab(lab: LabConfig) -> DisplayGeometry:

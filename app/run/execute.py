@@ -24,12 +24,20 @@ from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import UserError
 from app.loop.clock import VirtualClock
-from app.loop.ring import H_STOP, StateRing
+from app.loop.process import LoopProcess
+from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler, TimingStats
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
-from app.run.build import build_device, build_forcing, build_task, geometry_from_lab, task_spec
+from app.run.build import (
+    build_device,
+    build_forcing,
+    build_task,
+    geometry_from_lab,
+    loop_builder,
+    task_spec,
+)
 from app.run.plan import RunPlan
 from app.run.recorder import Recorder, RecorderThread
 from hardware.device import DeviceError
@@ -399,12 +407,11 @@ def _run_realtime(
     opts: RunOptions,
     presenter: Any | None,
 ) -> RunResult:
-    from app.loop.process import LoopProcess
-
     t0 = time.monotonic()
     spec = task_spec(exp, lab, plan)
+    remove_orphan_rings()  # blocks of runs that were killed (kill -9, power cut)
     ring = StateRing.create(_ring_capacity(lab, 8.0))
-    lp = LoopProcess(exp, lab, plan, opts.stick, ring)
+    lp = LoopProcess(loop_builder(exp, lab, plan, opts.stick), ring)
     writer: RecordWriter | None = None
     try:
         try:

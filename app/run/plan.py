@@ -4,20 +4,34 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from app.session.runtable import case_name as seed_case_name
+from app.seed_tables import case_name
 
-__all__ = ["RunPlan", "case_name"]
+__all__ = ["RunPlan", "case_name", "record_stem"]
 
 
-def case_name(display: str, G: float) -> str:
-    """The seed's case names (Table 7): C1, C12S1 ... for compensatory, P1, P12S1 ... for pursuit.
+def record_stem(
+    display: str,
+    index: int,
+    case: str,
+    realization: int,
+    *,
+    attempt: int = 1,
+    training: bool = False,
+    participant: str = "",
+) -> str:
+    """The one file-naming scheme of records (no suffix).
 
-    A transition rate that is not one of the seed's gets ``C12G<value>``.
+    ``comp_007_C12S1_r3`` for a measurement run, ``..._try2`` for a repeat,
+    ``comp_train_003_C1_r6`` for training, prefixed ``P<participant>_`` outside a
+    session folder (a session folder is the participant's already). Records named
+    by the older ``comp_run_007_...`` scheme stay readable: nothing reads a name,
+    the analysis groups by the record's attributes.
     """
-    try:
-        return seed_case_name(display, G)
-    except ValueError:
-        return f"{'C' if display == 'compensatory' else 'P'}12G{G:g}"
+    who = f"P{participant}_" if participant else ""
+    kind = "train_" if training else ""
+    idx = f"{index:03d}_" if index else ""
+    try_ = f"_try{attempt}" if attempt > 1 else ""
+    return f"{who}{display[:4]}_{kind}{idx}{case}_r{realization}{try_}"
 
 
 @dataclass(frozen=True)
@@ -41,6 +55,10 @@ class RunPlan:
     session : str
         Session id, empty outside a session.
     training : bool
+    case : str
+        The case's name as whoever made the plan calls it (a run table's own names
+        reach the record's ``case`` attribute); empty gives the seed's name for
+        (display, G), see :func:`case_name`.
     """
 
     display: str
@@ -52,13 +70,19 @@ class RunPlan:
     run_index: int = 0
     session: str = ""
     training: bool = False
+    case: str = ""
 
-    @property
-    def case(self) -> str:
-        return case_name(self.display, self.G)
+    def __post_init__(self) -> None:
+        if not self.case:
+            object.__setattr__(self, "case", case_name(self.display, self.G))
 
     def file_stem(self) -> str:
-        who = f"P{self.participant}_" if self.participant else ""
-        kind = "train" if self.training else "run"
-        idx = f"{self.run_index:03d}_" if self.run_index else ""
-        return f"{who}{self.display[:4]}_{kind}_{idx}{self.case}_r{self.realization}"
+        """The record's name (no suffix) by :func:`record_stem`."""
+        return record_stem(
+            self.display,
+            self.run_index,
+            self.case,
+            self.realization,
+            training=self.training,
+            participant=self.participant,
+        )

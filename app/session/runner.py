@@ -35,7 +35,7 @@ from app.errors import RecordError, UserError
 from app.record.hdf5 import RESERVE_SUFFIX, partial_name, read_record, recover_partial
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
 from app.run.execute import RunOptions, RunResult, execute_run, record_path
-from app.run.plan import RunPlan
+from app.run.plan import RunPlan, record_stem
 from app.session import manifest as mf
 from app.session.manifest import Attempt, Manifest, RunEntry, TrainingEntry
 from app.session.progress import ProgressInfo, format_progress, remaining_s
@@ -75,13 +75,12 @@ _SESSION_STOPS = ("quit", "SIGINT", "SIGTERM")
 
 def run_stem(display: str, index: int, case: str, realization: int, attempt: int = 1) -> str:
     """File name (no suffix) of a measurement run: ``comp_007_C12S1_r3``, ``..._try2``."""
-    try_ = f"_try{attempt}" if attempt > 1 else ""
-    return f"{display[:4]}_{index:03d}_{case}_r{realization}{try_}"
+    return record_stem(display, index, case, realization, attempt=attempt)
 
 
 def training_stem(display: str, number: int, case: str, realization: int) -> str:
     """File name (no suffix) of a training run: ``comp_train_003_C1_r6``."""
-    return f"{display[:4]}_train_{number:03d}_{case}_r{realization}"
+    return record_stem(display, number, case, realization, training=True)
 
 
 def attempt_seed(seed: int, participant: int, order: int, attempt: int) -> int:
@@ -578,6 +577,7 @@ def _do_run(
         seed=seed,
         run_index=entry.index,
         session=m.session_id,
+        case=entry.case,
     )
     extra = {"session_order": entry.order, "attempt": n, "table_hash": m.table_hash}
     result = _execute(

@@ -22,6 +22,8 @@ from typing import Any
 
 from app.config.loader import read_yaml_mapping
 from app.errors import ConfigError
+from app.seed_tables import format_G
+from app.seed_tables import seed_case_name as case_name
 
 __all__ = [
     "DEFINITION_FILE",
@@ -52,9 +54,6 @@ PARTICIPANTS_FILE = "participants.csv"
 RUN_COLUMNS: tuple[str, ...] = ("participant", "run", "G", "realization")
 PARTICIPANT_COLUMNS: tuple[str, ...] = ("participant", "first_display")
 
-#: the seed's case names (Section III.C): display prefix + suffix per G
-_SEED_PREFIX = {"compensatory": "C", "pursuit": "P"}
-_SEED_SUFFIX = {0.0: "1", 0.5: "12S1", 2.94: "12S2", 5.88: "12F1", 100.0: "12F2"}
 
 _CASE_KEYS = (
     "display",
@@ -204,37 +203,6 @@ class Experiment:
 def default_experiment_dir() -> Path:
     """The shipped seed experiment, ``runtables/patel2024`` beside the ``app`` package."""
     return Path(__file__).resolve().parents[2] / "runtables" / "patel2024"
-
-
-def format_G(G: float) -> str:
-    """``G`` as the tables write it: ``0``, ``0.5``, ``2.94``, ``100``."""
-    return f"{G:g}"
-
-
-def case_name(display: str, G: float) -> str:
-    """The seed's name of a case: ``C1``, ``C12S1`` ... ``C12F2``, ``P1`` ... ``P12F2``.
-
-    Parameters
-    ----------
-    display : str
-        ``"compensatory"`` or ``"pursuit"``.
-    G : float
-        Transition rate in 1/s; 0 is DYN1.
-
-    Raises
-    ------
-    ValueError
-        If the display or ``G`` is not one of the seed's.
-    """
-    prefix = _SEED_PREFIX.get(display)
-    if prefix is None:
-        raise ValueError(f"display {display!r}: expected one of {', '.join(_SEED_PREFIX)}")
-    for g, suffix in _SEED_SUFFIX.items():
-        if _same_G(g, G):
-            return prefix + suffix
-    raise ValueError(
-        f"G = {G!r}: expected one of the seed's {', '.join(format_G(g) for g in _SEED_SUFFIX)}"
-    )
 
 
 def longest_transition_run(runs: Sequence[RunSpec]) -> int:

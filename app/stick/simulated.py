@@ -78,11 +78,10 @@ class SimulatedStick(InputDevice):
     reports its previous value, as a real stick on a slower bus would.
     """
 
-    def __init__(self, pilot: SimulatedPilot, device_rate_hz: float, display: str) -> None:
+    def __init__(self, pilot: SimulatedPilot, device_rate_hz: float) -> None:
         self.pilot = pilot
         self.period_s = 1.0 / device_rate_hz
         self._period_ns = round(1e9 / device_rate_hz)
-        self.display = display
         self._sample: StickSample = NO_SAMPLE
         self._edges: list[ButtonEdge] = []
         self._pressed = False
@@ -172,7 +171,7 @@ def simulated_device(
     the codec alone.
     """
     pilot = build_pilot(exp, G, realization, rate_hz, seed)
-    stick = SimulatedStick(pilot, lab.stick.device_rate_hz, display)
+    stick = SimulatedStick(pilot, lab.stick.device_rate_hz)
     if not lab.stick.sim_via_can:
         return stick
     from app.stick.can import can_options
@@ -191,48 +190,3 @@ def simulated_device(
     from hardware.can_device import CanRoutedDevice
 
     return CanRoutedDevice(stick, interface="virtual", **opts)
-
-
-class PilotScript:
-    """The simulated pilot as a stick script for ``trackexp simstick --script pilot``.
-
-    A stand-in for the hardware in another process cannot see that process's
-    screen, so it flies its own copy of the run (same forcing function,
-    controlled element and pilot, same seed) at the sender's rate and plays
-    the stick angles and button of that copy; ``value(t)`` takes the time since
-    the sender started, which is the run's ``t + run_in``.
-    """
-
-    def __init__(
-        self,
-        exp: ExperimentConfig,
-        *,
-        display: str,
-        G: float,
-        realization: int,
-        run_in_s: float,
-        rate_hz: float,
-        seed: int,
-    ) -> None:
-        from app.run.build import build_ce, build_forcing
-
-        pilot = build_pilot(exp, G, realization, rate_hz, seed)
-        forcing = build_forcing(exp, realization, run_in_s)
-        ce = build_ce(exp, G)
-        dt = 1.0 / rate_hz
-        n = round((run_in_s + exp.measurement_s) * rate_hz)
-        self.rate_hz = rate_hz
-        self.angles = np.empty(n)
-        self.pressed = np.zeros(n, dtype=bool)
-        for k in range(n):
-            t = k * dt - run_in_s
-            u = pilot.step(t, forcing.value(t) - ce.y)
-            ce.step(u, t, dt)
-            self.angles[k] = u
-            self.pressed[k] = pilot.button(t)
-
-    def value(self, t: float) -> tuple[float, bool]:
-        k = int(t * self.rate_hz)
-        if k < 0 or k >= len(self.angles):
-            return 0.0, False  # before and after the run the stick rests
-        return float(self.angles[k]), bool(self.pressed[k])
