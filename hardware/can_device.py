@@ -10,10 +10,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 from uuid import uuid4
 
 import can
+
+if TYPE_CHECKING:
+    import can.typechecking
 
 from hardware.bus import open_bus
 from hardware.codec import Profile
@@ -134,7 +137,8 @@ class CanInputDevice(InputDevice):
                 **self._bus_options,
             )
         elif self._bus_filters:
-            self._bus.set_filters(self.profile.filters)
+            # the profile's filters are python-can's can_filters (the codec imports no can)
+            self._bus.set_filters(cast("can.typechecking.CanFilters", self.profile.filters))
         self._receiver = Receiver(self._bus, self.profile, self.config, self._clock)
         self._receiver.start()
 

@@ -98,7 +98,7 @@ Reading = StickReading | ButtonReading
 
 
 def _all_ones(signal: cdb.Signal) -> int:
-    return (1 << signal.length) - 1
+    return int((1 << signal.length) - 1)
 
 
 def _raw_range(signal: cdb.Signal) -> tuple[int, int]:
@@ -118,7 +118,7 @@ def _first_not_in(values: frozenset[int], signal: cdb.Signal) -> int:
     lo, hi = _raw_range(signal)
     for candidate in (0, hi, *range(lo, hi + 1)):
         if candidate not in values:
-            return candidate
+            return int(candidate)
     raise ValueError(f"signal {signal.name} has no raw value outside {sorted(values)}")
 
 
@@ -181,7 +181,9 @@ class StickBinding:
         if value in self.error_values:
             return StickReading(0.0, "error_value", f"{self.signal}={value}")
         sig = self.message.get_signal_by_name(self.signal)
-        physical = float(sig.raw_to_scaled(value, decode_choices=False))
+        scaled = sig.raw_to_scaled(value, decode_choices=False)
+        assert isinstance(scaled, int | float)  # decode_choices=False: never a choice name
+        physical = float(scaled)
         if self.max_valid is not None and abs(physical) > self.max_valid:
             return StickReading(
                 0.0, "error_value", f"{self.signal}={physical:g} beyond {self.max_valid:g}"

@@ -215,6 +215,7 @@ class _Section:
 
 def _message(db: cdb.Database, sec: _Section, dbc_name: str) -> cdb.Message:
     name = sec.str_("message", required=True)
+    assert name is not None  # required=True: a missing key has raised
     try:
         return db.get_message_by_name(name)
     except KeyError:

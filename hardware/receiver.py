@@ -22,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import can
 
@@ -279,7 +279,7 @@ class Receiver:
         if msg.is_error_frame:
             self._on_error_frame(msg, now)
             return
-        for reading in self.profile.decode(msg.arbitration_id, msg.data, msg.is_extended_id):
+        for reading in self.profile.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id):
             if isinstance(reading, StickReading):
                 self._on_stick(reading, msg.timestamp, now)
             else:
@@ -368,7 +368,7 @@ class Receiver:
         self._bus_state_bad = bad
 
 
-def _drain(queue: deque) -> list:
+def _drain(queue: deque[Any]) -> list[Any]:
     out = []
     try:
         while True:

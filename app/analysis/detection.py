@@ -242,7 +242,9 @@ def model_category(
     return CATEGORIES[int(code)]
 
 
-def combine_triggers(t_e: np.ndarray, t_de: np.ndarray, rule: str = "earlier") -> np.ndarray:
+def combine_triggers(
+    t_e: np.ndarray | float, t_de: np.ndarray | float, rule: str = "earlier"
+) -> np.ndarray:
     """Trigger time of the combined model.
 
     ``earlier``: the earlier of the two (NaN only if neither fired); ``later``: both must

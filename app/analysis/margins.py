@@ -63,10 +63,12 @@ def margins_over_time(
         Phase margin [deg] (the smallest if several crossings).
     """
     t = np.asarray(t, dtype=float)
-    args = [
+    Kc_, wb_, Kp_, tau_L_, tau_e_ = (
         np.broadcast_to(np.asarray(a, dtype=float), t.shape) for a in (Kc, wb, Kp, tau_L, tau_e)
-    ]
-    return open_loop_margins(*args, w_nm=w_nm, z_nm=z_nm, delay=delay, wrap=wrap)
+    )
+    return open_loop_margins(
+        Kc_, wb_, Kp_, tau_L_, tau_e_, w_nm=w_nm, z_nm=z_nm, delay=delay, wrap=wrap
+    )
 
 
 def pilot_params_over_time(

@@ -410,23 +410,25 @@ def write_report(
         comp.append([f"combined accuracy {case} [%]", _f(ours), f"{SEED_TABLE9[case][3]:.2f}"])
     lag_by = {(r["display"], r["G"], r["quantity"]): r for r in lags}
     for display in ("compensatory", "pursuit"):
-        for G, seed in SEED_DETECTION_LAG_MEAN[display].items():
+        for G, theirs in SEED_DETECTION_LAG_MEAN[display].items():
             ours = lag_by.get((display, G, "detection_lag_s"), {}).get("mean", math.nan)
-            comp.append([f"mean detection lag, {display}, G = {G:g} [s]", _f(ours), f"{seed:.2f}"])
+            comp.append(
+                [f"mean detection lag, {display}, G = {G:g} [s]", _f(ours), f"{theirs:.2f}"]
+            )
     for display in ("compensatory", "pursuit"):
-        for G, seed in SEED_MODEL_TRIGGER_LAG_MEAN[display].items():
+        for G, theirs in SEED_MODEL_TRIGGER_LAG_MEAN[display].items():
             ours = lag_by.get((display, G, "combined_trigger_lag_s"), {}).get("mean", math.nan)
             comp.append(
                 [
                     f"mean combined-model trigger lag, {display}, G = {G:g} [s]",
                     _f(ours),
-                    f"{seed:.2f}",
+                    f"{theirs:.2f}",
                 ]
             )
     rm = {(r["display"], r["participant"]): r for r in rmse}
-    for display, seed in SEED_RMSE_MEAN.items():
+    for display, theirs in SEED_RMSE_MEAN.items():
         ours = rm.get((display, "mean"), {}).get("rmse_mean_deg", math.nan)
-        comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{seed:.2f}"])
+        comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{theirs:.2f}"])
     va = {(r["display"], r["G"]): r for r in variances}
     for display, (se, sde) in SEED_STEADY_VAR_MEAN.items():
         v = va.get((display, "steady"), {})

@@ -162,7 +162,8 @@ class ForcingFunction:
         if self.fade_s > 0.0:
             x = np.clip((t - self.fade_start_t) / self.fade_s, 0.0, 1.0)
             s = s * (0.5 - 0.5 * np.cos(np.pi * x))
-        return s
+        out: np.ndarray = s
+        return out
 
     def rms_deg(self) -> float:
         """RMS [deg] of the full (unfaded) multisine: ``sqrt(sum A_k^2 / 2)``."""

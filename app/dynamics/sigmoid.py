@@ -50,7 +50,8 @@ def sigmoid_weight(t: float | np.ndarray, G: float, M: float) -> float | np.ndar
     if isinstance(t, np.ndarray):
         if G == 0.0:
             return np.zeros_like(t, dtype=float)
-        return expit(G * (t - M))
+        w: np.ndarray = expit(G * (t - M))
+        return w
     return _weight_scalar(float(t), float(G), float(M))
 
 

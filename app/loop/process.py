@@ -159,7 +159,7 @@ def _main(args: _Args, conn: Connection) -> None:
             device.stop()
         if rt is not None:
             rt.release()
-        header = None
+        del header  # the view must go before the block is closed
         ring.close()
         conn.close()
 

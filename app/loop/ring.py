@@ -109,7 +109,9 @@ class StateRing:
     (shared memory between the loop process and the main process).
     """
 
-    def __init__(self, buf: memoryview, layout: RingLayout, shm: object | None = None) -> None:
+    def __init__(
+        self, buf: memoryview, layout: RingLayout, shm: shared_memory.SharedMemory | None = None
+    ) -> None:
         self.layout = layout
         self._shm = shm
         self.header = np.ndarray((_HEADER_SLOTS,), dtype=np.int64, buffer=buf, offset=0)
@@ -120,7 +122,7 @@ class StateRing:
             (layout.event_capacity,), dtype=EVENT_DTYPE, buffer=buf, offset=off
         )
         # per-field views: assigning a scalar into a column is cheaper than into a row
-        self.cols = {name: self.ticks[name] for name in TICK_DTYPE.names}
+        self.cols = {name: self.ticks[name] for name in TICK_DATASETS}
         self._tick_read = 0
         self._event_read = 0
 
@@ -135,6 +137,7 @@ class StateRing:
         layout = RingLayout(tick_capacity, event_capacity)
         name = f"{_SHM_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
         shm = shared_memory.SharedMemory(name=name, create=True, size=layout.nbytes)
+        assert shm.buf is not None  # None only after close()
         ring = cls(shm.buf, layout, shm)
         ring.header[:] = 0
         return ring
@@ -144,6 +147,7 @@ class StateRing:
         # the creating process owns the block and unlinks it; a spawned child shares
         # its parent's resource tracker, so attaching registers nothing new
         shm = shared_memory.SharedMemory(name=name)
+        assert shm.buf is not None  # None only after close()
         return cls(shm.buf, RingLayout(tick_capacity, event_capacity), shm)
 
     @property
@@ -154,12 +158,13 @@ class StateRing:
         if self._shm is None:
             return
         # numpy views must go before the buffer can be released
+        # (a closed ring has no arrays; using one afterwards is a bug, and fails loudly)
         self.header = self.ticks = self.events = None  # type: ignore[assignment]
         self.cols = {}
         shm, self._shm = self._shm, None
-        shm.close()  # type: ignore[attr-defined]
+        shm.close()
         if unlink:
-            shm.unlink()  # type: ignore[attr-defined]
+            shm.unlink()
 
     # -- writer side (the loop) --------------------------------------------------------
     def slot(self, k: int) -> int:
@@ -199,7 +204,8 @@ class StateRing:
         n = int(self.header[H_COUNT])
         if n == 0:
             return None
-        return self.ticks[(n - 1) % self.layout.tick_capacity].copy()
+        row: np.void = self.ticks[(n - 1) % self.layout.tick_capacity].copy()
+        return row
 
     def read_new_ticks(self) -> np.ndarray:
         """Every row published since the previous call, oldest first (a copy)."""

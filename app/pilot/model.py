@@ -323,11 +323,11 @@ def _log_mag_phase(
 
 
 def open_loop_margins(
-    Kc: np.ndarray,
-    wb: np.ndarray,
-    Kp: np.ndarray,
-    tau_L: np.ndarray,
-    tau_e: np.ndarray,
+    Kc: np.ndarray | float,
+    wb: np.ndarray | float,
+    Kp: np.ndarray | float,
+    tau_L: np.ndarray | float,
+    tau_e: np.ndarray | float,
     w_nm: float = NMS_FREQ_RAD_S,
     z_nm: float = NMS_DAMPING,
     delay: str = "exact",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from app.config import ExperimentConfig, LabConfig
 from app.display.geometry import DisplayGeometry
 from app.dynamics.controlled_element import ControlledElement
@@ -111,7 +113,7 @@ def loop_builder(exp: ExperimentConfig, lab: LabConfig, plan: RunPlan, stick: st
 def geometry_from_lab(lab: LabConfig) -> DisplayGeometry:
     """The display geometry the lab file describes (stored on every record)."""
     sc = lab.screen
-    common = {
+    common: dict[str, Any] = {
         "screen_h": sc.height_px,
         "target_size_px": sc.target_size_px,
         "follower_size_px": sc.follower_size_px,

@@ -17,6 +17,7 @@ records (``run_in_s``, ``seed``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import sys
@@ -132,7 +133,7 @@ def experiment_overrides(definition: ExperimentDefinition) -> list[str]:
         raise UserError(
             f"{src} of {definition.name}: expected every case to share K_c1, w_b1 and every "
             f"transition case K_c2, w_b2, M_s (one DYN1 -> DYN2 pair per experiment); got "
-            f"initial {sorted(start)}, final {sorted(final)}, M {sorted(centres)}"
+            f"initial {sorted(start)}, final {sorted(final)}, M {sorted(centres, key=lambda m: math.inf if m is None else m)}"
         )
     kc1, wb1 = next(iter(start))
     items = [
@@ -819,7 +820,7 @@ def run_training(
         extra = {"training_number": number, "table_hash": m.table_hash}
         result = _execute(
             folder, m, att, plan, exp, lab, opts, presenter, extra,
-            lambda e=entry: m.training.remove(e),
+            functools.partial(m.training.remove, entry),
         )  # fmt: skip
         if result is None:
             continue

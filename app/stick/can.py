@@ -2,22 +2,36 @@
 
 from __future__ import annotations
 
+from typing import Literal, TypedDict
+
 from app.config import ExperimentConfig, LabConfig
 from hardware.device import InputDevice
 
 
-def can_options(exp: ExperimentConfig, lab: LabConfig) -> dict[str, object]:
+class CanOptions(TypedDict):
+    """Keyword arguments of :class:`hardware.can_device.CanInputDevice` from the lab file."""
+
+    profile: str
+    stick_sa: int
+    button_sa: int
+    max_deflection_deg: float
+    device_period_s: float
+    stale_periods: float
+    stale_value: Literal["neutral", "hold"]
+
+
+def can_options(exp: ExperimentConfig, lab: LabConfig) -> CanOptions:
     """The CAN device's options from the lab file (stick section)."""
     st = lab.stick
-    return {
-        "profile": st.can.profile,
-        "stick_sa": st.can.stick_sa,
-        "button_sa": st.can.button_sa,
-        "max_deflection_deg": exp.max_deflection_deg,
-        "device_period_s": 1.0 / st.device_rate_hz,
-        "stale_periods": st.stale_periods,
-        "stale_value": st.stale_value,
-    }
+    return CanOptions(
+        profile=st.can.profile,
+        stick_sa=st.can.stick_sa,
+        button_sa=st.can.button_sa,
+        max_deflection_deg=exp.max_deflection_deg,
+        device_period_s=1.0 / st.device_rate_hz,
+        stale_periods=st.stale_periods,
+        stale_value=st.stale_value,
+    )
 
 
 def can_device(

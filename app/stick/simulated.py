@@ -181,10 +181,10 @@ def simulated_device(
         from hardware.profiles import load_profile
 
         profile = load_profile(
-            str(opts["profile"]),
-            stick_sa=int(opts["stick_sa"]),
-            button_sa=int(opts["button_sa"]),
-            max_deflection_deg=float(opts["max_deflection_deg"]),
+            opts["profile"],
+            stick_sa=opts["stick_sa"],
+            button_sa=opts["button_sa"],
+            max_deflection_deg=opts["max_deflection_deg"],
         )
         return CodecQuantizedStick(stick, profile)
     from hardware.can_device import CanRoutedDevice
