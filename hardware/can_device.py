@@ -2,11 +2,15 @@
 
 Composition of three parts: a python-can bus (:func:`hardware.bus.open_bus`, or one passed
 in), a profile (:func:`hardware.profiles.load_profile`) and a :class:`~hardware.receiver.Receiver`
-thread. The loop-facing calls only read what the receiver published, so none blocks.
+(a thread, or polled from :meth:`CanInputDevice.latest`). The loop-facing calls never block.
+The device reports validity raw (stale or invalid: ``valid=False`` with the last angle
+received); what the loop uses in its place is the task's decision.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import random
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -52,8 +56,9 @@ class CanInputDevice(InputDevice):
         Nominal period of the stick's frames; staleness is judged in these periods.
     stale_periods : float
         The stick is stale (``valid=False``, a ``stale`` fault) when silent for more periods.
-    stale_value : {"neutral", "hold"}
-        Angle returned while stale or invalid: 0.0, or the last valid angle.
+    receive : {"thread", "poll"}
+        ``"thread"``: a receive thread; ``"poll"``: no thread, :meth:`latest` reads what
+        is waiting on the bus without blocking (the loop process then has one thread).
     bus : can.BusABC, optional
         An open bus to use instead of opening one; it is not shut down by :meth:`stop`.
     bus_filters : bool, optional
@@ -77,7 +82,7 @@ class CanInputDevice(InputDevice):
         device_period_s: float = 0.01,
         stale_periods: float = 5,
         bus: can.BusABC | None = None,
-        stale_value: Literal["neutral", "hold"] = "neutral",
+        receive: Literal["thread", "poll"] = "thread",
         bus_filters: bool | None = None,
         bus_options: dict[str, Any] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
@@ -95,9 +100,10 @@ class CanInputDevice(InputDevice):
         self.channel = channel
         self.bitrate = bitrate
         self.period_s = device_period_s
-        self.config = ReceiverConfig(
-            period_s=device_period_s, stale_periods=stale_periods, stale_value=stale_value
-        )
+        if receive not in ("thread", "poll"):
+            raise DeviceError(f"receive {receive!r}: expected 'thread' or 'poll'")
+        self.receive = receive
+        self.config = ReceiverConfig(period_s=device_period_s, stale_periods=stale_periods)
         self._bus = bus
         self._owns_bus = bus is None
         self._bus_filters = (
@@ -140,7 +146,10 @@ class CanInputDevice(InputDevice):
             # the profile's filters are python-can's can_filters (the codec imports no can)
             self._bus.set_filters(cast("can.typechecking.CanFilters", self.profile.filters))
         self._receiver = Receiver(self._bus, self.profile, self.config, self._clock)
-        self._receiver.start()
+        if self.receive == "thread":
+            self._receiver.start()
+        else:
+            self._receiver.poll()
 
     def stop(self) -> None:
         """Stop the receiver and shut down a bus this device opened; safe twice."""
@@ -153,16 +162,20 @@ class CanInputDevice(InputDevice):
 
     def drain_stale(self) -> None:
         """Forget edges and faults from before the run; still-present faults are re-reported."""
-        self.receiver.drain_stale()
+        receiver = self.receiver
+        if self.receive == "poll":
+            while receiver.poll():  # what queued up before the run is read, then forgotten
+                pass
+        receiver.drain_stale()
 
     def latest(self, now_ns: int) -> StickSample:
-        """Newest sample; ``valid=False`` and neutral (or held) angle when stale."""
+        """Newest sample; ``valid=False`` (angle untouched) when stale."""
         receiver = self.receiver
+        if self.receive == "poll":
+            receiver.poll(now_ns)
         sample = receiver.sample
-        if receiver.is_stale(sample, now_ns):
-            angle = sample.angle_deg if self.config.stale_value == "hold" else 0.0
-            if sample.valid or sample.angle_deg != angle:
-                return replace(sample, angle_deg=angle, valid=False)
+        if sample.valid and receiver.is_stale(sample, now_ns):
+            return replace(sample, valid=False)
         return sample
 
     def drain_edges(self) -> list[ButtonEdge]:
@@ -172,7 +185,8 @@ class CanInputDevice(InputDevice):
     def drain_faults(self) -> list[Fault]:
         """Every fault since the previous call; restarts a receiver thread that died."""
         receiver = self.receiver
-        receiver.ensure_running()
+        if self.receive == "thread":
+            receiver.ensure_running()
         return receiver.drain_faults()
 
 
@@ -197,8 +211,16 @@ class CanRoutedDevice(InputDevice):
         Bus for the round trip; the channel defaults to a unique ``virtual`` channel.
     device_period_s : float, optional
         Send period; ``inner.period_s`` if None.
+    sender : {"thread", "process"}
+        ``"thread"``: the sender is a thread of this process. ``"process"``: it is a
+        process of its own, as a real stick is a device of its own, so it takes no GIL
+        time from the loop; the round trip then needs a bus that crosses processes
+        (``udp_multicast`` on a random local port unless ``interface`` says otherwise).
+        What the sender sends is handed over in a small shared block (angle, button); a
+        press and a release within one send period would merge (the simulated pilot
+        holds its button for 0.3 s).
     **device_options
-        Passed to :class:`CanInputDevice` (``stale_periods``, ``stale_value``, ...).
+        Passed to :class:`CanInputDevice` (``stale_periods``, ``receive``, ...).
     """
 
     def __init__(
@@ -209,10 +231,21 @@ class CanRoutedDevice(InputDevice):
         channel: str | None = None,
         bitrate: int | None = None,
         device_period_s: float | None = None,
+        sender: Literal["thread", "process"] = "thread",
         **device_options: Any,
     ) -> None:
+        if sender not in ("thread", "process"):
+            raise DeviceError(f"sender {sender!r}: expected 'thread' or 'process'")
         self.inner = inner
         self.period_s = device_period_s if device_period_s is not None else inner.period_s
+        self.sender_kind = sender
+        if sender == "process" and interface == "virtual":
+            # python-can's virtual bus lives inside one process; UDP multicast crosses them
+            interface, channel = "udp_multicast", _UDP_GROUP
+            options = dict(device_options.pop("bus_options", None) or {})
+            options.setdefault("port", random.randint(20_000, 60_000))
+            options.setdefault("receive_own_messages", False)
+            device_options["bus_options"] = options
         self.device = CanInputDevice(
             profile,
             interface,
@@ -222,8 +255,10 @@ class CanRoutedDevice(InputDevice):
             **device_options,
         )
         self.profile = self.device.profile
+        self._profile_arg = profile
         self._tx_bus: can.BusABC | None = None
         self._sender: StickSender | None = None
+        self._proc: _SenderProcess | None = None
 
     @property
     def sender(self) -> StickSender | None:
@@ -232,10 +267,23 @@ class CanRoutedDevice(InputDevice):
 
     def start(self) -> None:
         """Start ``inner``, the receiving device, then the sender."""
-        if self._sender is not None:
+        if self._sender is not None or self._proc is not None:
             return
         self.inner.start()
         self.device.start()
+        if self.sender_kind == "process":
+            dev = self.device
+            self._proc = _SenderProcess(
+                dev.interface, dev.channel, dev.bitrate, dev._bus_options,
+                self._profile_arg, self.period_s,
+            )  # fmt: skip
+            try:
+                self._proc.start()
+            except DeviceError:
+                self.device.stop()
+                self._proc = None
+                raise
+            return
         try:
             self._tx_bus = open_bus(self.device.interface, self.device.channel, self.device.bitrate)
         except DeviceError:
@@ -246,6 +294,9 @@ class CanRoutedDevice(InputDevice):
 
     def stop(self) -> None:
         """Stop sender, receiver and ``inner``; safe twice."""
+        if self._proc is not None:
+            self._proc.stop()
+            self._proc = None
         if self._sender is not None:
             self._sender.stop()
             self._sender = None
@@ -262,6 +313,12 @@ class CanRoutedDevice(InputDevice):
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
         """Step ``inner`` and hand its newest values to the sender (never blocks)."""
         self.inner.observe(t, ft_deg, y_deg, now_ns)
+        proc = self._proc
+        if proc is not None:
+            for edge in self.inner.drain_edges():
+                proc.pressed = edge.pressed
+            proc.angle = self.inner.latest(now_ns).angle_deg
+            return
         sender = self._sender
         if sender is None:
             return
@@ -280,3 +337,98 @@ class CanRoutedDevice(InputDevice):
 
     def drain_faults(self) -> list[Fault]:
         return [*self.inner.drain_faults(), *self.device.drain_faults()]
+
+
+#: the multicast group of the simulated stick's cross-process bus (python-can's default)
+_UDP_GROUP = "239.74.163.2"
+#: how long the sender process may take to come up (imports python-can and cantools)
+_SENDER_START_S = 20.0
+
+
+def _sender_main(
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    bus_options: dict[str, Any],
+    profile: str | Profile,
+    period_s: float,
+    shared: Any,
+    ready: Any,
+    stop: Any,
+) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the owner decides when the stick stops
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    opts = {k: v for k, v in bus_options.items() if k != "receive_own_messages"}
+    bus = open_bus(interface, channel, bitrate, **opts)
+    try:
+        sender = StickSender(
+            bus, prof, period_s, source=lambda _t: (float(shared[0]), bool(shared[1]))
+        )
+        sender.start()
+        ready.set()
+        stop.wait()
+        sender.stop()
+    finally:
+        bus.shutdown()
+
+
+class _SenderProcess:
+    """The simulated stick's sender as a process of its own (see :class:`CanRoutedDevice`)."""
+
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        bitrate: int | None,
+        bus_options: dict[str, Any],
+        profile: str | Profile,
+        period_s: float,
+    ) -> None:
+        ctx = mp.get_context("spawn")
+        # angle, button: written by the loop, read by the sender; no lock, each is one double
+        self._shared = ctx.RawArray("d", 2)
+        self._ready = ctx.Event()
+        self._stop = ctx.Event()
+        self._proc = ctx.Process(
+            target=_sender_main,
+            args=(interface, channel, bitrate, bus_options, profile, period_s,
+                  self._shared, self._ready, self._stop),
+            name="trackexp-stick-sender",
+            daemon=True,
+        )  # fmt: skip
+
+    @property
+    def angle(self) -> float:
+        return float(self._shared[0])
+
+    @angle.setter
+    def angle(self, value: float) -> None:
+        self._shared[0] = value
+
+    @property
+    def pressed(self) -> bool:
+        return bool(self._shared[1])
+
+    @pressed.setter
+    def pressed(self, value: bool) -> None:
+        self._shared[1] = 1.0 if value else 0.0
+
+    def start(self) -> None:
+        self._proc.start()
+        deadline = time.monotonic() + _SENDER_START_S
+        while not self._ready.wait(0.05):
+            if not self._proc.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise DeviceError(
+                    f"the simulated stick's sender process did not start "
+                    f"(exit code {self._proc.exitcode})"
+                )
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._proc.join(2.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()

@@ -1,4 +1,12 @@
-"""A receive thread per bus: newest stick sample, every button edge, and every fault.
+"""A receiver per bus: newest stick sample, every button edge, and every fault.
+
+Two ways to run it: :meth:`Receiver.start` runs a receive thread; :meth:`Receiver.poll`
+reads what is waiting without blocking and is called by the owner (the loop process
+polls once per tick, so it has one thread and nothing competes with the tick for the
+GIL; issue 15).
+
+Validity is reported raw: an invalid or stale stick is ``valid=False`` with the angle
+the frame carried; what the loop uses instead (neutral or held) is the task's decision.
 
 The thread runs its own ``bus.recv(timeout)`` loop rather than ``can.Notifier``: a
 Notifier stops silently when a listener raises and spins on a dead bus, while this loop
@@ -22,7 +30,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import can
 
@@ -45,9 +53,6 @@ class ReceiverConfig:
         Nominal period of the stick's frames.
     stale_periods : float
         The stick is stale when silent for more than this many periods.
-    stale_value : {"neutral", "hold"}
-        Angle published while the stick is stale or invalid: 0.0, or the last valid angle.
-        Never extrapolated.
     backoff_min_s, backoff_max_s : float
         Wait after a failed receive or a crashed loop, doubling up to the maximum.
     error_frame_report_s : float
@@ -60,7 +65,6 @@ class ReceiverConfig:
 
     period_s: float = 0.01
     stale_periods: float = 5
-    stale_value: Literal["neutral", "hold"] = "neutral"
     backoff_min_s: float = 0.01
     backoff_max_s: float = 1.0
     error_frame_report_s: float = 1.0
@@ -72,8 +76,6 @@ class ReceiverConfig:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
         if not self.stale_periods > 0:
             raise ValueError(f"stale_periods must be > 0, got {self.stale_periods}")
-        if self.stale_value not in ("neutral", "hold"):
-            raise ValueError(f"stale_value must be 'neutral' or 'hold', got {self.stale_value!r}")
 
     @property
     def stale_after_ns(self) -> int:
@@ -123,7 +125,8 @@ class Receiver:
         self._poll_s = min(max(self.config.period_s, 0.001), 0.05)
         # state below is written by the receive thread only
         self._seq = 0
-        self._held = 0.0
+        self._polled = False
+        self._poll_retry_ns = 0
         self._pressed = False
         self._stick_status: str | None = None
         self._button_status: str | None = None
@@ -145,6 +148,56 @@ class Receiver:
         self._stop.clear()
         self._last_stick_ns = self._clock()
         self._spawn(delay_s=0.0)
+
+    def poll(self, now_ns: int | None = None, max_frames: int = 64) -> int:
+        """Handle every frame waiting on the bus, without blocking; returns how many.
+
+        The thread-free way to run the receiver (never together with :meth:`start`):
+        the owner calls it where it wants the input fresh (the loop, at the start of a
+        tick). Frames read are stamped ``now_ns`` (the tick's wake time: when the loop
+        took them; default the receiver's clock); a failing bus is reported once and
+        retried after the back-off, never waited for.
+        """
+        cfg = self.config
+        now = self._clock() if now_ns is None else now_ns
+        if not self._polled:
+            self._polled = True
+            self._last_stick_ns = now
+        if self._rereport:
+            self._rereport = False
+            self._report_active(now)
+        n = 0
+        if now >= self._poll_retry_ns:
+            while n < max_frames:
+                try:
+                    msg = self.bus.recv(timeout=0.0)
+                except (can.CanError, OSError) as exc:
+                    if not self._bus_failed:
+                        self._bus_failed = True
+                        self._fault("bus_off", f"receive failed: {type(exc).__name__}: {exc}", now)
+                    self._poll_retry_ns = now + round(self._backoff_s * 1e9)
+                    self._backoff_s = min(self._backoff_s * 2, cfg.backoff_max_s)
+                    break
+                if msg is None:
+                    break
+                n += 1
+                self._received(msg, now)
+        self._check_stale(now)
+        if now >= self._next_state_check_ns:
+            self._next_state_check_ns = now + round(cfg.state_check_s * 1e9)
+            self._check_state(now)
+        return n
+
+    def _received(self, msg: can.Message, now: int) -> None:
+        self.frames += 1
+        self._backoff_s = self.config.backoff_min_s
+        if self._bus_failed:
+            self._bus_failed = False
+            self._fault("recovered", "bus: receiving again", now)
+        if self._restarting:
+            self._restarting = False
+            self._fault("recovered", "receiver: restarted and receiving", now)
+        self._handle(msg, now)
 
     def _spawn(self, delay_s: float) -> None:
         self._thread = threading.Thread(
@@ -251,15 +304,7 @@ class Receiver:
                 continue
             now = self._clock()
             if msg is not None:
-                self.frames += 1
-                self._backoff_s = cfg.backoff_min_s
-                if self._bus_failed:
-                    self._bus_failed = False
-                    self._fault("recovered", "bus: receiving again", now)
-                if self._restarting:
-                    self._restarting = False
-                    self._fault("recovered", "receiver: restarted and receiving", now)
-                self._handle(msg, now)
+                self._received(msg, now)
             self._check_stale(now)
             if now >= self._next_state_check_ns:
                 self._next_state_check_ns = now + round(cfg.state_check_s * 1e9)
@@ -287,10 +332,6 @@ class Receiver:
 
     def _on_stick(self, reading: StickReading, device_ts: float, now: int) -> None:
         self._seq += 1
-        if reading.valid:
-            angle = self._held = reading.angle_deg
-        else:
-            angle = self._held if self.config.stale_value == "hold" else 0.0
         if reading.status != self._stick_status:
             if not reading.valid:
                 self._fault(reading.status, f"stick: {reading.detail}", now)
@@ -303,7 +344,7 @@ class Receiver:
             self._fault("recovered", f"stick: frames again after {silent:.3f} s", now)
         self._last_stick_ns = now
         self.sample = StickSample(
-            angle_deg=angle,
+            angle_deg=reading.angle_deg,
             valid=reading.valid,
             device_ts=float(device_ts),
             recv_ns=now,

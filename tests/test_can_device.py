@@ -79,12 +79,14 @@ def test_unopenable_bus_fails_at_start_naming_it(devices) -> None:
         device.start()
 
 
-def test_stale_is_invalid_at_neutral_or_held_never_extrapolated(devices, buses, channel) -> None:
+def test_stale_is_invalid_with_the_raw_angle_never_extrapolated(devices, buses, channel) -> None:
+    """The device reports validity raw; neutral or hold is the task's decision."""
     profile = load_profile("lab")
-    for stale_value, expected in (("neutral", 0.0), ("hold", 6.0)):
-        ch = f"{channel}-{stale_value}"
+    for receive in ("thread", "poll"):
+        ch = f"{channel}-{receive}"
+        expected = 6.0
         device = devices(
-            profile, "virtual", ch, device_period_s=0.01, stale_periods=5, stale_value=stale_value
+            profile, "virtual", ch, device_period_s=0.01, stale_periods=5, receive=receive
         )
         device.start()
         sender = StickSender(buses(ch), profile, 0.01)

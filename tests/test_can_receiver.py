@@ -154,19 +154,19 @@ def test_button_error_keeps_state_and_makes_no_edge(buses, channel, receivers) -
 
 # --------------------------------------------------------------------------- faults
 @pytest.mark.parametrize(
-    ("data", "kind", "stale_value", "angle"),
+    ("data", "kind", "angle"),
     [
-        ((1022 << 6 | 1 << 4).to_bytes(8, "little"), "error_value", "neutral", 0.0),
-        ((1023 << 6 | 1 << 4).to_bytes(8, "little"), "not_available", "neutral", 0.0),
-        ((1022 << 6 | 1 << 4).to_bytes(8, "little"), "error_value", "hold", 4.5),
+        # the codec's angle for a frame without a value is 0; the receiver passes it on raw
+        ((1022 << 6 | 1 << 4).to_bytes(8, "little"), "error_value", 0.0),
+        ((1023 << 6 | 1 << 4).to_bytes(8, "little"), "not_available", 0.0),
     ],
 )
 def test_error_values_make_invalid_samples_and_faults(
-    buses, channel, receivers, data: bytes, kind: str, stale_value: str, angle: float
+    buses, channel, receivers, data: bytes, kind: str, angle: float
 ) -> None:
     profile = load_profile("j1939-bjm1")
     tx, rx_bus = buses(channel), buses(channel)
-    rx = receivers(rx_bus, profile, stale_value=stale_value, stale_periods=10_000)
+    rx = receivers(rx_bus, profile, stale_periods=10_000)
     send(tx, profile.encode_stick(4.5))
     send(tx, (0x0CFDD633, True, data))
     wait_for(lambda: rx.sample.seq == 2)

@@ -26,6 +26,9 @@ class LoopConfig:
     max_catchup_ticks: Annotated[int, Field(ge=1, le=1000)] = 3
     #: the recorder flushes at least this often (SPEC: at most one second may be lost)
     flush_interval_s: Annotated[float, Field(gt=0, le=1.0)] = 0.5
+    #: sys.setswitchinterval of the loop process: how long a thread may hold the GIL
+    #: while the loop waits for it (matters only while the process has other threads)
+    switch_interval_us: Annotated[float, Field(ge=10, le=100_000)] = 200.0
 
 
 @dataclass(frozen=True, config=_STRICT)
@@ -85,6 +88,11 @@ class StickConfig:
     #: silent for more than this many device periods -> stale fault
     stale_periods: Annotated[int, Field(ge=1, le=1000)] = 5
     stale_value: Literal["neutral", "hold"] = "neutral"
+    #: CAN input: "poll" reads the bus inside the tick without blocking (no receive thread);
+    #: "thread" runs a receive thread in the loop process (issue 15 measures both)
+    can_receive: Literal["poll", "thread"] = "poll"
+    #: the simulated stick's CAN sender: a thread of the loop process, or a process of its own
+    sim_sender: Literal["thread", "process"] = "thread"
     can: CanConfig = field(default_factory=CanConfig)
 
 

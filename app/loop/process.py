@@ -53,7 +53,6 @@ _START_LEAD_NS = 20_000_000
 #: the first FIFO-safe spin margin: under SCHED_FIFO sleep is accurate, and spinning long would
 #: starve the rest of the machine
 _FIFO_SPIN_NS = 200_000
-_SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -66,6 +65,8 @@ class LoopParts:
     max_catchup_ticks: int
     spin_margin_us: float
     realtime: RealtimeRequest
+    #: sys.setswitchinterval while the loop runs
+    switch_interval_s: float = 0.0002
 
 
 @dataclass(frozen=True)
@@ -102,9 +103,6 @@ def _main(args: _Args, conn: Connection) -> None:
     # Ctrl-C reaches the whole process group; the main process decides what it means
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    # the CAN receiver and sender threads share this interpreter: a short switch
-    # interval bounds how long the loop can wait for the GIL when it wakes
-    sys.setswitchinterval(_SWITCH_INTERVAL_S)
     parent = os.getppid()
     ring = StateRing.attach(args.shm_name, args.tick_capacity, args.event_capacity)
     header = ring.header  # a view into the shared block; dropped before the block is closed
@@ -113,6 +111,9 @@ def _main(args: _Args, conn: Connection) -> None:
     try:
         parts = args.builder.build(ring)
         device, task = parts.device, parts.task
+        # threads that share this interpreter (a CAN receiver or sender, if the design has
+        # them): a short switch interval bounds how long the loop waits for the GIL
+        sys.setswitchinterval(parts.switch_interval_s)
         # the one full collection of the run, before the device's threads exist: done
         # later it holds the GIL for 30-60 ms and starves the CAN receiver into "stale"
         gc.collect()

@@ -101,7 +101,13 @@ def loop_parts(
     task = build_task(exp, lab, plan, device, ring)
     lc = lab.loop
     return LoopParts(
-        device, task, lc.rate_hz, lc.max_catchup_ticks, float(lc.spin_margin_us), lab.realtime
+        device,
+        task,
+        lc.rate_hz,
+        lc.max_catchup_ticks,
+        float(lc.spin_margin_us),
+        lab.realtime,
+        lc.switch_interval_us * 1e-6,
     )
 
 

@@ -17,7 +17,7 @@ class CanOptions(TypedDict):
     max_deflection_deg: float
     device_period_s: float
     stale_periods: float
-    stale_value: Literal["neutral", "hold"]
+    receive: Literal["poll", "thread"]
 
 
 def can_options(exp: ExperimentConfig, lab: LabConfig) -> CanOptions:
@@ -30,7 +30,7 @@ def can_options(exp: ExperimentConfig, lab: LabConfig) -> CanOptions:
         max_deflection_deg=exp.max_deflection_deg,
         device_period_s=1.0 / st.device_rate_hz,
         stale_periods=st.stale_periods,
-        stale_value=st.stale_value,
+        receive=st.can_receive,
     )
 
 

@@ -189,4 +189,4 @@ def simulated_device(
         return CodecQuantizedStick(stick, profile)
     from hardware.can_device import CanRoutedDevice
 
-    return CanRoutedDevice(stick, interface="virtual", **opts)
+    return CanRoutedDevice(stick, interface="virtual", sender=lab.stick.sim_sender, **opts)

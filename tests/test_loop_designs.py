@@ -1,0 +1,138 @@
+"""The quieter loop process (issue 15): polled CAN input, the sender in a process of its own,
+and one validity policy (devices report raw validity, the task decides)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import pytest
+
+from app.dynamics.controlled_element import ControlledElement
+from app.dynamics.forcing import ForcingFunction
+from app.loop.ring import StateRing
+from app.loop.scheduler import Tick
+from app.loop.task import TaskSpec, TrackingTask
+from hardware.can_device import CanInputDevice, CanRoutedDevice
+from hardware.device import ButtonEdge, InputDevice, StickSample
+from hardware.profiles import load_profile
+from hardware.receiver import Receiver, ReceiverConfig
+from tests.conftest import wait_for
+
+
+def _send(bus: can.BusABC, frame: tuple[int, bool, bytes]) -> None:
+    arbitration_id, is_extended, data = frame
+    bus.send(can.Message(arbitration_id=arbitration_id, is_extended_id=is_extended, data=data))
+
+
+def test_polled_receiver_needs_no_thread(buses, channel) -> None:
+    profile = load_profile("j1939-bjm1")
+    tx, rx_bus = buses(channel), buses(channel)
+    now = [1_000_000_000]
+    rx = Receiver(rx_bus, profile, ReceiverConfig(period_s=0.01, stale_periods=5), lambda: now[0])
+    before = threading.active_count()
+    assert rx.poll() == 0 and rx.sample.seq == 0
+    for angle in (3.0, 4.5):
+        _send(tx, profile.encode_stick(angle))
+    _send(tx, profile.encode_button(True))
+    _send(tx, profile.encode_button(False))
+    # the virtual bus delivers on send; everything waiting is read in one poll
+    assert rx.poll() == 4
+    assert threading.active_count() == before and not rx.alive
+    assert (rx.sample.seq, rx.sample.valid) == (2, True)
+    assert rx.sample.angle_deg == pytest.approx(4.5, abs=0.05)
+    assert rx.sample.recv_ns == now[0]
+    assert [e.pressed for e in rx.drain_edges()] == [True, False]
+    # silent for more than 5 periods: a stale fault from the poll itself
+    now[0] += 50_000_001
+    assert rx.poll() == 0
+    assert [f.kind for f in rx.drain_faults()] == ["stale"]
+    assert rx.is_stale(rx.sample, now[0])
+
+
+def test_polled_device_reads_in_latest(buses, channel) -> None:
+    profile = load_profile("lab")
+    tx = buses(channel)
+    dev = CanInputDevice(profile, "virtual", channel, device_period_s=0.01, receive="poll")
+    dev.start()
+    try:
+        before = threading.active_count()
+        _send(tx, profile.encode_stick(-2.0))
+        s = dev.latest(time.monotonic_ns())
+        assert s.seq == 1 and s.valid and s.angle_deg == pytest.approx(-2.0, abs=0.05)
+        assert threading.active_count() == before
+    finally:
+        dev.stop()
+
+
+class _Source(InputDevice):
+    """A stick that moves with the display's time and presses once."""
+
+    period_s = 0.01
+
+    def __init__(self) -> None:
+        self._s = StickSample(0.0, True, 0.0, 0, 0)
+        self._edges: list[ButtonEdge] = []
+
+    def latest(self, now_ns: int) -> StickSample:
+        return self._s
+
+    def drain_edges(self) -> list[ButtonEdge]:
+        edges, self._edges = self._edges, []
+        return edges
+
+    def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
+        self._s = StickSample(ft_deg, True, t, now_ns, self._s.seq + 1)
+        if t == 1.0:
+            self._edges.append(ButtonEdge(True, now_ns, t))
+
+
+@pytest.mark.slow
+def test_sender_in_its_own_process_reaches_the_polled_receiver() -> None:
+    dev = CanRoutedDevice(_Source(), "lab", device_period_s=0.01, sender="process", receive="poll")
+    dev.start()
+    try:
+        assert dev.device.interface == "udp_multicast"
+        dev.observe(1.0, 7.25, 0.0, time.monotonic_ns())
+        sample = wait_for(
+            lambda: (s := dev.latest(time.monotonic_ns())).angle_deg > 7 and s, timeout_s=10.0
+        )
+        assert sample.valid and sample.angle_deg == pytest.approx(7.25, abs=0.05)
+        edges = wait_for(lambda: dev.drain_edges(), timeout_s=5.0)
+        assert [e.pressed for e in edges] == [True]
+        # only the loop's own thread in this process: the sender lives elsewhere
+        assert not any(t.name.startswith("can-") for t in threading.enumerate())
+    finally:
+        dev.stop()
+
+
+class _Invalid(InputDevice):
+    """Valid 4 deg, then invalid samples that carry a raw angle of 9 deg."""
+
+    period_s = 0.01
+
+    def __init__(self) -> None:
+        self.k = 0
+
+    def latest(self, now_ns: int) -> StickSample:
+        self.k += 1
+        return StickSample(4.0 if self.k == 1 else 9.0, self.k == 1, 0.0, now_ns, self.k)
+
+    def drain_edges(self) -> list[ButtonEdge]:
+        return []
+
+
+@pytest.mark.parametrize(("policy", "expected"), [("neutral", 0.0), ("hold", 4.0)])
+def test_the_task_alone_decides_what_an_invalid_stick_means(policy: str, expected: float) -> None:
+    spec = TaskSpec(100, 0.0, 1.0, invalid_input=policy)
+    forcing = ForcingFunction(n=(1,), amp_deg=(0.0,), phase_rad=(0.0,))
+    ring = StateRing.local(16)
+    task = TrackingTask(
+        spec, forcing, ControlledElement((1.0, 1.0), (1.0, 1.0), 0.0, 0.0), _Invalid(), ring
+    )
+    for k in range(3):
+        task.tick(Tick(k, k * 10_000_000, k * 10_000_000, False))
+        task.finish_tick(k, 0)
+    assert list(ring.cols["u"][:3]) == [4.0, expected, expected]
+    assert list(ring.cols["input/valid"][:3]) == [1, 0, 0]
