@@ -359,6 +359,9 @@ def _sender_main(
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the owner decides when the stick stops
+    import os
+
+    parent = os.getppid()
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     opts = {k: v for k, v in bus_options.items() if k != "receive_own_messages"}
     bus = open_bus(interface, channel, bitrate, **opts)
@@ -368,7 +371,9 @@ def _sender_main(
         )
         sender.start()
         ready.set()
-        stop.wait()
+        while not stop.wait(0.2):
+            if os.getppid() != parent:  # the owner died without stopping us
+                break
         sender.stop()
     finally:
         bus.shutdown()

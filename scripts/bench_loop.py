@@ -7,6 +7,12 @@ Parts (all by default):
   recorder, simulated stick) of ``--run-seconds`` seconds, beside a plain
   ``time.sleep`` loop doing the same tick work for as long; then the ``--fast``
   speed of a full 65 s run.
+* ``designs``: the loop process's designs side by side (issue 15), each a whole
+  real-time run with the off-screen display running and the simulated stick
+  travelling over CAN: the baseline (receive thread + sender thread in the loop
+  process), the receive polled inside the tick, the sender in a process of its
+  own, and both; at 100 Hz and at 1 kHz; rounds interleaved so that the shared
+  machine's load falls on every design alike. Prints the load average with each.
 * ``strategies``: the tick work on sleep-then-spin vs plain sleep, at 100 Hz
   and 1000 Hz, idle and with a CPU hog on every core, and under SCHED_FIFO when
   the process may use it.
@@ -31,6 +37,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from app.cli.common import open_presenter  # noqa: E402
 from app.config import ExperimentConfig, LabConfig, load_config  # noqa: E402
 from app.config.lab import RealtimeConfig  # noqa: E402
 from app.loop.clock import MonotonicClock, PlainSleepClock  # noqa: E402
@@ -198,6 +205,88 @@ def part_run(seconds: float) -> None:
     print()
 
 
+#: design name -> lab settings (the baseline is the loop process as it was before issue 15)
+DESIGNS: dict[str, dict[str, object]] = {
+    "baseline: rx thread + tx thread": {
+        "stick.can_receive": "thread",
+        "stick.sim_sender": "thread",
+    },
+    "rx polled in tick + tx thread": {"stick.can_receive": "poll", "stick.sim_sender": "thread"},
+    "rx thread + tx process": {"stick.can_receive": "thread", "stick.sim_sender": "process"},
+    "rx polled + tx process (1 thread)": {
+        "stick.can_receive": "poll",
+        "stick.sim_sender": "process",
+    },
+    "rx polled + tx thread, switch 5 ms": {
+        "stick.can_receive": "poll",
+        "stick.sim_sender": "thread",
+        "loop.switch_interval_us": 5000.0,
+    },
+}
+
+
+def _design_run(settings: dict[str, object], rate: int, seconds: float):
+    from app.run.execute import RunOptions, execute_run
+
+    meas = seconds - 2.0
+    exp = load_config(
+        ExperimentConfig,
+        None,
+        {"measurement_s": meas, "M_s": meas / 2, "steady_state_s": min(30.0, meas / 2)},
+    )
+    lab = load_config(
+        LabConfig, None, {"screen.mode": "offscreen", "loop.rate_hz": rate, **settings}
+    )
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as d, open_presenter(lab, "compensatory") as presenter:
+        res = execute_run(
+            RunPlan("compensatory", 2.94, 1, 2.0, seed=1),
+            exp,
+            lab,
+            Path(d),
+            RunOptions(fast=False, auto=True),
+            presenter,
+        )
+    assert res.timing is not None and res.frame_summary, "the display did not run"
+    return res.timing, (load0 + os.getloadavg()[0]) / 2
+
+
+def part_designs(seconds: float, rounds: int) -> None:
+    print(
+        f"== loop-process designs: whole real-time runs of {seconds:.0f} s, off-screen display "
+        f"running, simulated stick over CAN; {rounds} interleaved round(s); "
+        f"{os.cpu_count()} CPUs"
+    )
+    for rate in (100, 1000):
+        results: dict[str, list] = {name: [] for name in DESIGNS}
+        loads: dict[str, list[float]] = {name: [] for name in DESIGNS}
+        for _ in range(rounds):
+            for name, settings in DESIGNS.items():
+                st, load = _design_run(settings, rate, seconds)
+                results[name].append(st)
+                loads[name].append(load)
+        print(f"-- {rate} Hz")
+        print(
+            f"{'design':<36} {'late med':>9} {'late p99':>9} {'late max':>9} {'missed':>6} "
+            f"{'work med':>9} {'work p99':>9} {'p99 ratio':>9} {'load':>5}"
+        )
+        base = "baseline: rx thread + tx thread"
+
+        def med(name: str, attr: str, results: dict[str, list] = results) -> float:
+            return float(np.median([getattr(r, attr) for r in results[name]]))
+
+        for name in DESIGNS:
+            ratio = med(base, "work_p99_us") / max(med(name, "work_p99_us"), 1e-3)
+            print(
+                f"{name:<36} {med(name, 'lateness_median_us'):9.1f} "
+                f"{med(name, 'lateness_p99_us'):9.1f} {med(name, 'lateness_max_us'):9.1f} "
+                f"{int(med(name, 'missed')):6d} {med(name, 'work_median_us'):9.1f} "
+                f"{med(name, 'work_p99_us'):9.1f} {ratio:8.2f}x {np.mean(loads[name]):5.2f}"
+            )
+        print("(us; medians over rounds; p99 ratio = baseline work p99 / design work p99)")
+        print()
+
+
 def part_strategies(seconds: float) -> None:
     cores = os.cpu_count() or 2
     fifo = fifo_allowed()
@@ -233,7 +322,9 @@ def part_strategies(seconds: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--part", choices=("run", "strategies", "all"), default="all")
+    ap.add_argument("--part", choices=("run", "designs", "strategies", "all"), default="all")
+    ap.add_argument("--design-seconds", type=float, default=20.0, help="length of each design run")
+    ap.add_argument("--rounds", type=int, default=1, help="interleaved rounds of the designs")
     ap.add_argument("--run-seconds", type=float, default=30.0)
     ap.add_argument(
         "--seconds", type=float, default=10.0, help="length of each strategy measurement"
@@ -241,6 +332,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.part in ("run", "all"):
         part_run(a.run_seconds)
+    if a.part in ("designs", "all"):
+        part_designs(a.design_seconds, a.rounds)
     if a.part in ("strategies", "all"):
         part_strategies(a.seconds)
 

@@ -174,7 +174,9 @@ class LoopProcess:
         self._conn, child = ctx.Pipe(duplex=False)
         assert ring.name is not None
         args = _Args(ring.name, ring.layout.tick_capacity, ring.layout.event_capacity, builder)
-        self.proc = ctx.Process(target=_main, args=(args, child), name="trackexp-loop", daemon=True)
+        # not daemonic, so that a device may run a process of its own (the simulated stick's
+        # sender); the loop still ends with this process: it watches its parent's pid
+        self.proc = ctx.Process(target=_main, args=(args, child), name="trackexp-loop")
         self.proc.start()
         child.close()
         self.realtime_report: dict[str, str] = {}
