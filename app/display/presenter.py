@@ -234,6 +234,10 @@ class Presenter:
         self,
         source: StateSource,
         done: Callable[[], bool],
+        *,
+        paced: bool | None = None,
+        clock_ns: Callable[[], int] | None = None,
+        refresh_hz: float | None = None,
     ) -> FrameLog:
         """Render the loop's newest state at the refresh rate until ``done()`` or Esc.
 
@@ -246,6 +250,14 @@ class Presenter:
             ``ft`` or ``y`` is treated like None.
         done : callable
             True once the run is over; checked before every frame.
+        paced : bool, optional
+            Overrides the presenter's pacing for this run (``--fast`` renders unpaced).
+        clock_ns : callable, optional
+            The clock each flip is logged on (default the screen's): ``--fast`` logs
+            its frames on the loop's virtual clock, so that their times and the ticks'
+            agree.
+        refresh_hz : float, optional
+            The frame rate the log states (default the screen's refresh rate).
 
         Returns
         -------
@@ -259,6 +271,7 @@ class Presenter:
         tick, ft, y, recv = -1, 0.0, 0.0, 0
         stop = ""
         surface = self.screen.surface
+        pace = self.paced if paced is None else paced
         deadline = self._clock_ns()
         while True:
             words = self._poll()
@@ -268,7 +281,7 @@ class Presenter:
                 break
             if done():
                 break
-            if self.paced:
+            if pace:
                 # Read the state as late as the render allows, so that it is fresh at the flip.
                 self._wait_until(deadline - self._lead_ns)
             state = source()
@@ -277,12 +290,13 @@ class Presenter:
             if state is not None and math.isfinite(state[2]) and math.isfinite(state[3]):
                 tick, _t, ft, y, recv = state
             self.renderer.draw_run(surface, self.display, ft, y)
-            if self.paced:
+            if pace:
                 self._wait_until(deadline)
-            flips.append(self.screen.flip())
+            flipped = self.screen.flip()
+            flips.append(flipped if clock_ns is None else clock_ns())
             ticks.append(int(tick))
             recvs.append(int(recv))
-            if self.paced:
+            if pace:
                 deadline = self._next_deadline(deadline)
         return FrameLog(
             flip_ns=np.frombuffer(flips, dtype=np.int64).copy(),
@@ -290,7 +304,7 @@ class Presenter:
             input_recv_ns=np.frombuffer(recvs, dtype=np.int64).copy(),
             aborted=bool(stop),
             stop_word=stop,
-            refresh_hz=float(self.screen.refresh_hz),
+            refresh_hz=float(self.screen.refresh_hz if refresh_hz is None else refresh_hz),
         )
 
     def show_score(

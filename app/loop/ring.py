@@ -49,11 +49,11 @@ EVENT_DTYPE = np.dtype(
 )
 
 # header slots (int64)
-H_COUNT, H_EVENTS, H_STATE, H_STOP, H_GO, H_START_NS, H_MISSED, H_ERROR = range(8)
+H_COUNT, H_EVENTS, H_STATE, H_STOP, H_GO, H_START_NS = range(6)
 _HEADER_SLOTS = 16
 
-#: loop states published in the header
-STATE_INIT, STATE_READY, STATE_RUNNING, STATE_DONE, STATE_FAILED = range(5)
+#: loop states published in the header (0, the zeroed header, is "starting up")
+STATE_READY, STATE_RUNNING, STATE_DONE, STATE_FAILED = range(1, 5)
 
 
 _SHM_PREFIX = "trackexp_"

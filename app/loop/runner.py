@@ -10,7 +10,7 @@ from app.loop.ring import H_STOP
 from app.loop.scheduler import Scheduler
 from app.loop.task import TrackingTask
 
-__all__ = ["gc_paused", "run_ticks"]
+__all__ = ["TickRunner", "gc_paused", "run_ticks"]
 
 
 @contextmanager
@@ -40,15 +40,9 @@ def gc_paused(collect: bool = True, disable: bool = True) -> Iterator[None]:
             gc.enable()
 
 
-def run_ticks(
-    task: TrackingTask,
-    scheduler: Scheduler,
-    start_ns: int,
-    work_clock: Callable[[], int],
-    idle: Callable[[int], None] | None = None,
-    idle_every: int = 0,
-) -> int:
-    """Run all of the task's ticks; returns how many ran.
+class TickRunner:
+    """The one tick loop, resumable: the loop process runs it to the end at once, ``--fast``
+    a few ticks at a time between frames and recorder drains.
 
     Parameters
     ----------
@@ -61,20 +55,63 @@ def run_ticks(
         ``time.perf_counter_ns`` in ``--fast``).
     idle : callable, optional
         Called with the tick index every ``idle_every`` ticks after the tick's
-        work is measured (``--fast`` drains the recorder there).
+        work is measured (the loop process watches its parent there).
     """
-    task.start_ns = start_ns
-    header = task.ring.header
-    n = task.spec.n_ticks
-    done = 0
-    for tick in scheduler.ticks(n, start_ns):
-        if header[H_STOP]:
-            scheduler.stop()
-            break
-        w0 = work_clock()
-        task.tick(tick)
-        task.finish_tick(tick.index, work_clock() - w0)
-        done = tick.index + 1
-        if idle is not None and idle_every and done % idle_every == 0:
-            idle(tick.index)
-    return done
+
+    def __init__(
+        self,
+        task: TrackingTask,
+        scheduler: Scheduler,
+        start_ns: int,
+        work_clock: Callable[[], int],
+        idle: Callable[[int], None] | None = None,
+        idle_every: int = 0,
+    ) -> None:
+        task.start_ns = start_ns
+        self.task = task
+        self.scheduler = scheduler
+        self._ticks = scheduler.ticks(task.spec.n_ticks, start_ns)
+        self._work_clock = work_clock
+        self._idle = idle if idle_every else None
+        self._idle_every = idle_every
+        #: ticks run so far (the index of the next one)
+        self.done = 0
+        #: no tick left: all ran, or H_STOP ended the run
+        self.finished = False
+
+    def run(self, max_ticks: int | None = None) -> int:
+        """Run up to ``max_ticks`` more ticks (all that are left if None); returns ``done``."""
+        task = self.task
+        header = task.ring.header
+        work_clock = self._work_clock
+        idle, every = self._idle, self._idle_every
+        budget = -1 if max_ticks is None else max_ticks
+        while budget != 0 and not self.finished:
+            tick = next(self._ticks, None)
+            if tick is None:
+                self.finished = True
+                break
+            if header[H_STOP]:
+                self.scheduler.stop()
+                self.finished = True
+                break
+            w0 = work_clock()
+            task.tick(tick)
+            task.finish_tick(tick.index, work_clock() - w0)
+            self.done = done = tick.index + 1
+            if idle is not None and done % every == 0:
+                idle(tick.index)
+            budget -= 1
+        return self.done
+
+
+def run_ticks(
+    task: TrackingTask,
+    scheduler: Scheduler,
+    start_ns: int,
+    work_clock: Callable[[], int],
+    idle: Callable[[int], None] | None = None,
+    idle_every: int = 0,
+) -> int:
+    """Run all of the task's ticks (see :class:`TickRunner`); returns how many ran."""
+    return TickRunner(task, scheduler, start_ns, work_clock, idle, idle_every).run()

@@ -1,9 +1,12 @@
-"""One run from start to record: loop (real-time process or ``--fast``), display, recorder.
+"""One run from start to record: one phase sequence over a driver, display, recorder.
 
-Real time: the loop runs in its own process (:mod:`app.loop.process`); this
-process shows the display in its main thread and records in a thread, both
-reading the shared ring. ``--fast``: the very same tick code on a virtual
-clock in this process, the recorder drained between ticks.
+The phases (ready, countdown, run, score) are the same for every run; what
+drives the ticks is a :class:`~app.run.drivers.RunDriver`: in real time the
+loop runs in its own process (:mod:`app.loop.process`) while this process shows
+the display in its main thread and records in a thread, both reading the shared
+ring; in ``--fast`` the very same tick code runs on a virtual clock in this
+process, advanced frame by frame (or all at once headless), the recorder
+drained between ticks.
 """
 
 from __future__ import annotations
@@ -18,31 +21,21 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import UserError
-from app.loop.clock import VirtualClock
-from app.loop.process import LoopProcess
-from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
-from app.loop.runner import gc_paused, run_ticks
-from app.loop.scheduler import Scheduler, TimingStats
+from app.loop.ring import StateRing
+from app.loop.scheduler import TimingStats
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
-from app.run.build import (
-    build_device,
-    build_forcing,
-    build_task,
-    geometry_from_lab,
-    loop_builder,
-    task_spec,
-)
+from app.run.build import build_forcing, geometry_from_lab, task_spec
+from app.run.drivers import ProcessDriver, RunDriver, State, VirtualClockDriver
 from app.run.plan import RunPlan
-from app.run.recorder import Recorder, RecorderThread
-from hardware.device import DeviceError
+from app.run.recorder import Recorder
 
-__all__ = ["RunOptions", "RunResult", "execute_run", "record_path"]
+__all__ = ["RunOptions", "RunOutcome", "RunPresenter", "RunResult", "execute_run", "record_path"]
 
 #: faults that say something about the run but do not invalidate its input
 _BENIGN_FAULTS = frozenset({"recovered"})
@@ -57,6 +50,36 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+
+
+class FrameLogLike(Protocol):
+    """What a presenter's frame log gives the record (:class:`app.display.presenter.FrameLog`)."""
+
+    flip_ns: Any
+    tick: Any
+    aborted: bool
+    stop_word: str
+
+    def __len__(self) -> int: ...
+    def stats(self) -> Any: ...
+
+
+class ScreenLike(Protocol):
+    def attrs(self) -> dict[str, Any]: ...
+
+
+class RunPresenter(Protocol):
+    """The seam between a run and its display (:class:`app.display.presenter.Presenter`)."""
+
+    @property
+    def screen(self) -> ScreenLike: ...
+
+    def wait_ready(self, auto: bool) -> str: ...
+    def countdown(self, seconds: int = 3, auto_fast: bool = False) -> str: ...
+    def run_frames(
+        self, source: Callable[[], State], done: Callable[[], bool], **options: Any
+    ) -> FrameLogLike: ...
+    def show_score(self, rmse_deg: float, hold_s: float, auto: bool) -> str: ...
 
 
 @dataclass
@@ -190,7 +213,7 @@ def execute_run(
     lab: LabConfig,
     out_dir: Path,
     opts: RunOptions,
-    presenter: Any | None = None,
+    presenter: RunPresenter | None = None,
     stem: str | None = None,
     extra_attrs: dict[str, Any] | None = None,
 ) -> RunResult:
@@ -203,7 +226,7 @@ def execute_run(
     out_dir : pathlib.Path
         The record goes here (created if missing); an existing file is never overwritten.
     opts : RunOptions
-    presenter : app.display.presenter.Presenter, optional
+    presenter : RunPresenter, optional
         Shows ready screen, countdown, the run and the score; None runs headless.
     stem : str, optional
         File name without suffix (default from the plan).
@@ -226,36 +249,130 @@ def execute_run(
     attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
     if presenter is not None:
         attrs |= presenter.screen.attrs()
+    driver: RunDriver
     if opts.fast:
-        return _run_fast(plan, exp, lab, final, attrs, opts, presenter)
-    return _run_realtime(plan, exp, lab, final, attrs, opts, presenter)
+        driver = VirtualClockDriver(
+            exp, lab, plan, opts.stick, opts.fast_frame_hz, presenter is not None
+        )
+    else:
+        driver = ProcessDriver(exp, lab, plan, opts.stick)
+    try:
+        return _phases(plan, exp, lab, final, attrs, opts, presenter, driver)
+    finally:
+        driver.close()
 
 
-def _ring_capacity(lab: LabConfig, seconds: float) -> int:
-    return max(1024, int(lab.loop.rate_hz * seconds))
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended, handed to :func:`_finish` to complete its record."""
+
+    plan: RunPlan
+    writer: RecordWriter
+    rec: Recorder
+    n_ticks: int
+    period_ns: int
+    aborted: bool
+    stop_word: str
+    frame_log: FrameLogLike | None
+    realtime: dict[str, str]
+    t0: float
+    overruns: int
 
 
-def _finish(
+def _phases(
     plan: RunPlan,
-    writer: RecordWriter,
-    rec: Recorder,
-    n_ticks: int,
-    period_ns: int,
-    aborted: bool,
-    stop_word: str,
-    frame_log: Any | None,
-    realtime: dict[str, str],
-    t0: float,
-    extra: dict[str, Any],
+    exp: ExperimentConfig,
+    lab: LabConfig,
+    final: Path,
+    attrs: dict[str, Any],
+    opts: RunOptions,
+    presenter: RunPresenter | None,
+    driver: RunDriver,
 ) -> RunResult:
+    """Ready, countdown, run, score: the one sequence of every run."""
+    t0 = time.monotonic()
+    waits = driver.real_time
+    driver.prepare()
+    # -- ready, countdown
+    if presenter is not None:
+        word = presenter.wait_ready(opts.auto or not waits)
+        if word in ("abort", "quit", "skip"):
+            driver.stop()
+            return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
+        word = presenter.countdown(3, auto_fast=not waits)
+        if word in ("abort", "quit"):
+            driver.stop()
+            return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
+    # -- run
+    attrs = attrs | {f"rt_{k}": v for k, v in driver.realtime_report.items()}
+    writer: RecordWriter | None = RecordWriter(
+        final, attrs, expected_ticks=task_spec(exp, lab, plan).n_ticks
+    )
+    assert writer is not None
+    try:
+        rec = _recorder(writer, driver.ring, exp, lab)
+        stop_word = ""
+        frame_log: FrameLogLike | None = None
+        try:
+            with _stop_on_signals(driver.stop) as caught, driver.gc_paused():
+                driver.go(rec, writer)
+                if presenter is not None:
+                    frame_log = presenter.run_frames(
+                        driver.newest, driver.finished, **driver.frame_options()
+                    )
+                    if frame_log.aborted:
+                        stop_word = frame_log.stop_word
+                        driver.stop()
+                driver.wait()
+            driver.end()
+        except Exception as exc:
+            _abandon(writer)
+            writer = None
+            if is_disk_full(exc):
+                raise _disk_full(final) from None
+            raise
+        if driver.error:
+            rec.add_faults([math.nan], ["loop_failed"], [driver.error])
+        if writer.disk_full:
+            stop_word = "disk full"
+        outcome = RunOutcome(
+            plan=plan,
+            writer=writer,
+            rec=rec,
+            n_ticks=task_spec(exp, lab, plan).n_ticks,
+            period_ns=driver.period_ns,
+            aborted=bool(caught) or bool(stop_word) or bool(driver.error),
+            stop_word=stop_word or ",".join(caught),
+            frame_log=frame_log,
+            realtime=driver.realtime_report,
+            t0=t0,
+            overruns=driver.overruns,
+        )
+        result = _finish(outcome)
+        disk_full, writer = writer.disk_full, None
+    finally:
+        if writer is not None:
+            _abandon(writer)
+    if disk_full:
+        raise _disk_filled_up(result)
+    # -- score
+    if presenter is not None:
+        presenter.show_score(
+            result.rmse_deg, lab.screen.score_hold_s if waits else 0.0, opts.auto or not waits
+        )
+    return result
+
+
+def _finish(o: RunOutcome) -> RunResult:
+    rec = o.rec
     rec.drain()
-    timing = rec.timing_stats(period_ns)
+    timing = rec.timing_stats(o.period_ns)
     frame_summary = ""
     dropped = 0
     final_attrs: dict[str, Any] = {}
-    if frame_log is not None and len(frame_log):
-        rec.add_frames(frame_log.flip_ns, frame_log.tick)
-        fs = frame_log.stats()
+    if o.frame_log is not None and len(o.frame_log):
+        rec.add_frames(o.frame_log.flip_ns, o.frame_log.tick)
+        fs = o.frame_log.stats()
         frame_summary = fs.summary()
         dropped = int(fs.to_attrs().get("frames_dropped", 0))
         final_attrs.update(
@@ -265,7 +382,7 @@ def _finish(
             }
         )
     input_faults = [f for f in rec.faults if f[1] not in _BENIGN_FAULTS]
-    complete = rec.ticks == n_ticks and not aborted
+    complete = rec.ticks == o.n_ticks and not o.aborted
     reason = ""
     if input_faults:
         first = input_faults[0]
@@ -278,7 +395,7 @@ def _finish(
         rmse_deg=rec.rmse_deg,
         rmse_ss_deg=rec.rmse_ss_deg,
         ticks=rec.ticks,
-        ticks_planned=n_ticks,
+        ticks_planned=o.n_ticks,
         missed_ticks=int(timing.missed),
         late_period_ticks=int(timing.late_period),
         lateness_median_us=timing.lateness_median_us,
@@ -286,20 +403,20 @@ def _finish(
         lateness_max_us=timing.lateness_max_us,
         work_p99_us=timing.work_p99_us,
         n_faults=len(rec.faults),
-        aborted=aborted,
-        stop_reason=stop_word,
+        aborted=o.aborted,
+        stop_reason=o.stop_word,
         end_time_utc=datetime.now(UTC).isoformat(timespec="microseconds"),
-        **{f"rt_{k}": v for k, v in realtime.items()},
-        **extra,
+        overruns=o.overruns,
+        **{f"rt_{k}": v for k, v in o.realtime.items()},
     )
-    path = writer.finish(final_attrs)
+    path = o.writer.finish(final_attrs)
     return RunResult(
         path=path,
-        plan=plan,
+        plan=o.plan,
         complete=complete,
         valid=valid,
-        aborted=aborted,
-        stop_word=stop_word,
+        aborted=o.aborted,
+        stop_word=o.stop_word,
         rmse_deg=rec.rmse_deg,
         rmse_ss_deg=rec.rmse_ss_deg,
         timing=timing,
@@ -308,200 +425,6 @@ def _finish(
         faults=list(rec.faults),
         presses=list(rec.presses),
         invalid_reason=reason,
-        realtime=realtime,
-        wall_s=time.monotonic() - t0,
+        realtime=o.realtime,
+        wall_s=time.monotonic() - o.t0,
     )
-
-
-def _run_fast(
-    plan: RunPlan,
-    exp: ExperimentConfig,
-    lab: LabConfig,
-    final: Path,
-    attrs: dict[str, Any],
-    opts: RunOptions,
-    presenter: Any | None,
-) -> RunResult:
-    t0 = time.monotonic()
-    spec = task_spec(exp, lab, plan)
-    rate = lab.loop.rate_hz
-    # drain in big blocks: fewer h5py calls, and a 10 s block still takes well under
-    # a second of wall time, so the flush interval holds
-    drain_every = rate * 10
-    ring = StateRing.local(2 * drain_every)
-    try:
-        device = build_device(exp, lab, plan, opts.stick, fast=True)
-        device.start()
-    except DeviceError as exc:
-        raise UserError(str(exc)) from None
-    try:
-        task = build_task(exp, lab, plan, device, ring)
-        clock = VirtualClock(time.monotonic_ns())
-        sched = Scheduler(clock, rate, lab.loop.max_catchup_ticks)
-        writer = RecordWriter(final, attrs, expected_ticks=spec.n_ticks)
-        rec = _recorder(writer, ring, exp, lab)
-        frame_every = max(1, round(rate / opts.fast_frame_hz)) if presenter is not None else 0
-        flips: list[int] = []
-        frame_ticks: list[int] = []
-
-        def idle(k: int) -> None:
-            if (k + 1) % drain_every == 0:
-                rec.drain()
-                if writer.disk_full:
-                    ring.header[H_STOP] = 1
-            if frame_every and (k + 1) % frame_every == 0:
-                row = ring.newest()
-                if row is not None:
-                    presenter.renderer.draw_run(
-                        presenter.screen.surface, plan.display, float(row["ft"]), float(row["y"])
-                    )
-                    presenter.screen.flip()
-                    flips.append(int(row["timing/wake_ns"]))
-                    frame_ticks.append(int(row["timing/tick"]))
-
-        device.drain_stale()
-        start = clock.now_ns()
-        try:
-            with (
-                _stop_on_signals(lambda: ring.header.__setitem__(H_STOP, 1)) as caught,
-                gc_paused(collect=False),
-            ):
-                run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
-                rec.drain()
-        except (OSError, RuntimeError) as exc:
-            _abandon(writer)
-            if is_disk_full(exc):
-                raise _disk_full(final) from None
-            raise
-        aborted = bool(caught) or writer.disk_full
-        if frame_every:
-            rec.add_frames(flips, frame_ticks)
-        result = _finish(
-            plan,
-            writer,
-            rec,
-            spec.n_ticks,
-            sched.period_ns,
-            aborted,
-            "disk full" if writer.disk_full else ",".join(caught),
-            None,
-            {},
-            t0,
-            {"overruns": sched.overruns},
-        )
-        if writer.disk_full:
-            raise _disk_filled_up(result)
-        if presenter is not None:
-            presenter.show_score(result.rmse_deg, 0.0, True)
-        return result
-    finally:
-        device.stop()
-
-
-def _run_realtime(
-    plan: RunPlan,
-    exp: ExperimentConfig,
-    lab: LabConfig,
-    final: Path,
-    attrs: dict[str, Any],
-    opts: RunOptions,
-    presenter: Any | None,
-) -> RunResult:
-    t0 = time.monotonic()
-    spec = task_spec(exp, lab, plan)
-    remove_orphan_rings()  # blocks of runs that were killed (kill -9, power cut)
-    ring = StateRing.create(_ring_capacity(lab, 8.0))
-    lp = LoopProcess(loop_builder(exp, lab, plan, opts.stick), ring)
-    writer: RecordWriter | None = None
-    try:
-        try:
-            lp.wait_ready()
-        except (UserError, RuntimeError):
-            lp.join()
-            raise
-        if presenter is not None:
-            word = presenter.wait_ready(opts.auto)
-            if word in ("abort", "quit", "skip"):
-                lp.stop()
-                lp.join()
-                return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
-            word = presenter.countdown(3, auto_fast=False)
-            if word in ("abort", "quit"):
-                lp.stop()
-                lp.join()
-                return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
-        attrs = attrs | {f"rt_{k}": v for k, v in lp.realtime_report.items()}
-        writer = RecordWriter(final, attrs, expected_ticks=spec.n_ticks)
-        rec = _recorder(writer, ring, exp, lab)
-        thread = RecorderThread(rec, 0.1)
-        thread.start()
-        stop_word = ""
-        frame_log = None
-        # the main process renders and records: a full collection here would drop frames
-        with _stop_on_signals(lp.stop) as caught, gc_paused(disable=False):
-            lp.go()
-            if presenter is not None:
-
-                def source() -> tuple[int, float, float, float, int] | None:
-                    row = ring.newest()
-                    if row is None:
-                        return None
-                    return (
-                        int(row["timing/tick"]),
-                        float(row["t"]),
-                        float(row["ft"]),
-                        float(row["y"]),
-                        int(row["input/recv_ns"]),
-                    )
-
-                frame_log = presenter.run_frames(
-                    source,
-                    lambda: lp.finished() or thread.error is not None or writer.disk_full,
-                )
-                if frame_log.aborted:
-                    stop_word = frame_log.stop_word
-                    lp.stop()
-            while not lp.finished():
-                if thread.error is not None or writer.disk_full:
-                    lp.stop()
-                time.sleep(0.02)
-        lp.join()
-        thread.stop()
-        if thread.error is not None:
-            exc = thread.error
-            _abandon(writer)
-            writer = None
-            if is_disk_full(exc):
-                raise _disk_full(final) from None
-            raise exc
-        if lp.error:
-            rec.add_faults([math.nan], ["loop_failed"], [lp.error])
-        if writer.disk_full:
-            stop_word = "disk full"
-        aborted = bool(caught) or bool(stop_word) or bool(lp.error)
-        result = _finish(
-            plan,
-            writer,
-            rec,
-            spec.n_ticks,
-            1_000_000_000 // lab.loop.rate_hz,
-            aborted,
-            stop_word or ",".join(caught),
-            frame_log,
-            lp.realtime_report,
-            t0,
-            {"overruns": int(lp.summary.get("overruns", 0))},
-        )
-        disk_full, writer = writer.disk_full, None
-        if disk_full:
-            raise _disk_filled_up(result)
-        if presenter is not None:
-            presenter.show_score(result.rmse_deg, lab.screen.score_hold_s, opts.auto)
-        return result
-    finally:
-        if lp.proc.is_alive():
-            lp.stop()
-            lp.join()
-        if writer is not None:
-            _abandon(writer)
-        ring.close(unlink=True)

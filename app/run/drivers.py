@@ -1,0 +1,278 @@
+"""How the ticks of a run are driven: in this process on a virtual clock, or in real time.
+
+:func:`app.run.execute.execute_run` runs one phase sequence (ready, countdown,
+run, score) over a :class:`RunDriver`:
+
+* :class:`VirtualClockDriver` (``--fast``): the tick code in this process on a
+  :class:`~app.loop.clock.VirtualClock`; the presenter's frames advance the loop
+  (a few ticks per frame) and the recorder is drained between ticks.
+* :class:`ProcessDriver` (real time): the loop in a process of its own
+  (:mod:`app.loop.process`) sharing a :class:`~app.loop.ring.StateRing`; the
+  recorder drains it from a thread of this process.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import AbstractContextManager
+from typing import Protocol
+
+from app.config import ExperimentConfig, LabConfig
+from app.errors import UserError
+from app.loop.clock import VirtualClock
+from app.loop.process import LoopProcess
+from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
+from app.loop.runner import TickRunner, gc_paused
+from app.loop.scheduler import Scheduler
+from app.record.hdf5 import RecordWriter
+from app.run.build import build_device, build_task, loop_builder
+from app.run.plan import RunPlan
+from app.run.recorder import Recorder, RecorderThread
+from hardware.device import DeviceError, InputDevice
+
+__all__ = ["FrameOptions", "ProcessDriver", "RunDriver", "State", "VirtualClockDriver"]
+
+#: the newest ``(tick, t, ft_deg, y_deg, input_recv_ns)`` a presenter shows, or None
+State = tuple[int, float, float, float, int] | None
+
+
+class FrameOptions(dict[str, object]):
+    """Keyword arguments a driver passes to ``Presenter.run_frames``."""
+
+
+class RunDriver(Protocol):
+    """What the phase sequence needs of whoever drives the ticks."""
+
+    #: whether the phases wait in real time (countdown steps, score hold)
+    real_time: bool
+    ring: StateRing
+    period_ns: int
+    #: what the loop process reported of its real-time settings (empty in ``--fast``)
+    realtime_report: dict[str, str]
+    @property
+    def error(self) -> str | None:
+        """A failure of the loop reported after start-up (None: none)."""
+
+    def prepare(self) -> None:
+        """Build the loop's parts and wait until it can start; raises UserError."""
+
+    def gc_paused(self) -> AbstractContextManager[None]:
+        """No full collection while the run goes (how, depends on the driver)."""
+
+    def go(self, rec: Recorder, writer: RecordWriter) -> None:
+        """Start the ticks; ``rec`` drains the ring into ``writer`` as the driver can."""
+
+    def newest(self) -> State:
+        """The state a frame shows now (``--fast``: after advancing the loop to it)."""
+
+    def finished(self) -> bool:
+        """True once no more ticks will come (done, stopped, failed)."""
+
+    def stop(self) -> None:
+        """End the run after the current tick (Esc, a signal, a full disk)."""
+
+    def wait(self) -> None:
+        """Until :meth:`finished` without a presenter (headless)."""
+
+    def end(self) -> None:
+        """After the run: the last ticks recorded; re-raises a recorder failure."""
+
+    def frame_options(self) -> FrameOptions:
+        """Keyword arguments for ``run_frames`` (pacing, frame clock)."""
+
+    @property
+    def overruns(self) -> int: ...
+
+    def close(self) -> None:
+        """Free what :meth:`prepare` took; safe after any failure."""
+
+
+def _state(ring: StateRing) -> State:
+    row = ring.newest()
+    if row is None:
+        return None
+    return (
+        int(row["timing/tick"]),
+        float(row["t"]),
+        float(row["ft"]),
+        float(row["y"]),
+        int(row["input/recv_ns"]),
+    )
+
+
+class VirtualClockDriver:
+    """``--fast``: the tick code in this process on a virtual clock."""
+
+    real_time = False
+
+    def __init__(
+        self,
+        exp: ExperimentConfig,
+        lab: LabConfig,
+        plan: RunPlan,
+        stick: str,
+        frame_hz: float,
+        with_frames: bool,
+    ) -> None:
+        self.exp, self.lab, self.plan, self.stick = exp, lab, plan, stick
+        rate = lab.loop.rate_hz
+        # drain in big blocks: fewer h5py calls, and a 10 s block still takes well under
+        # a second of wall time, so the flush interval holds
+        self._drain_every = rate * 10
+        self.ring = StateRing.local(2 * self._drain_every)
+        self.period_ns = 1_000_000_000 // rate
+        self.realtime_report: dict[str, str] = {}
+        self.error: str | None = None
+        self._frame_hz = frame_hz
+        self._ticks_per_frame = max(1, round(rate / frame_hz)) if with_frames else 0
+        self._device: InputDevice | None = None
+        self._clock = VirtualClock(time.monotonic_ns())
+        self._sched = Scheduler(self._clock, rate, lab.loop.max_catchup_ticks)
+        self._runner: TickRunner | None = None
+        self._rec: Recorder | None = None
+        self._writer: RecordWriter | None = None
+
+    def prepare(self) -> None:
+        try:
+            self._device = build_device(self.exp, self.lab, self.plan, self.stick, fast=True)
+            self._device.start()
+        except DeviceError as exc:
+            raise UserError(str(exc)) from None
+
+    def gc_paused(self) -> AbstractContextManager[None]:
+        return gc_paused(collect=False)
+
+    def go(self, rec: Recorder, writer: RecordWriter) -> None:
+        assert self._device is not None
+        task = build_task(self.exp, self.lab, self.plan, self._device, self.ring)
+        self._rec, self._writer = rec, writer
+        self._device.drain_stale()
+        self._runner = TickRunner(
+            task, self._sched, self._clock.now_ns(), time.perf_counter_ns, self._idle, 1
+        )
+
+    def _idle(self, k: int) -> None:
+        if (k + 1) % self._drain_every == 0:
+            assert self._rec is not None and self._writer is not None
+            self._rec.drain()
+            if self._writer.disk_full:
+                self.ring.header[H_STOP] = 1
+
+    def newest(self) -> State:
+        assert self._runner is not None
+        self._runner.run(self._ticks_per_frame)
+        return _state(self.ring)
+
+    def finished(self) -> bool:
+        return self._runner is None or self._runner.finished
+
+    def stop(self) -> None:
+        self.ring.header[H_STOP] = 1
+
+    def wait(self) -> None:
+        if self._runner is not None:
+            self._runner.run()
+
+    def end(self) -> None:
+        assert self._rec is not None
+        self._rec.drain()
+
+    def frame_options(self) -> FrameOptions:
+        # unpaced, and each flip logged on the loop's clock at the rate it is drawn
+        return FrameOptions(paced=False, clock_ns=self._clock.now_ns, refresh_hz=self._frame_hz)
+
+    @property
+    def overruns(self) -> int:
+        return self._sched.overruns
+
+    def close(self) -> None:
+        if self._device is not None:
+            self._device.stop()
+            self._device = None
+
+
+class ProcessDriver:
+    """Real time: the loop in a process of its own, recorded from a thread of this one."""
+
+    real_time = True
+
+    def __init__(
+        self, exp: ExperimentConfig, lab: LabConfig, plan: RunPlan, stick: str, ring_s: float = 8.0
+    ) -> None:
+        self.period_ns = 1_000_000_000 // lab.loop.rate_hz
+        remove_orphan_rings()  # blocks of runs that were killed (kill -9, power cut)
+        self.ring = StateRing.create(max(1024, int(lab.loop.rate_hz * ring_s)))
+        self._builder = loop_builder(exp, lab, plan, stick)
+        self._lp: LoopProcess | None = None
+        self._thread: RecorderThread | None = None
+        self._writer: RecordWriter | None = None
+        self.realtime_report: dict[str, str] = {}
+
+    @property
+    def error(self) -> str | None:
+        return self._lp.error if self._lp is not None else None
+
+    def prepare(self) -> None:
+        self._lp = LoopProcess(self._builder, self.ring)
+        try:
+            self._lp.wait_ready()
+        except (UserError, RuntimeError):
+            self._lp.join()
+            raise
+        self.realtime_report = self._lp.realtime_report
+
+    def gc_paused(self) -> AbstractContextManager[None]:
+        # this process renders and records: a full collection here would drop frames
+        return gc_paused(disable=False)
+
+    def go(self, rec: Recorder, writer: RecordWriter) -> None:
+        assert self._lp is not None
+        self._writer = writer
+        self._thread = RecorderThread(rec, 0.1)
+        self._thread.start()
+        self._lp.go()
+
+    def newest(self) -> State:
+        return _state(self.ring)
+
+    def _trouble(self) -> bool:
+        thread, writer = self._thread, self._writer
+        return (thread is not None and thread.error is not None) or (
+            writer is not None and writer.disk_full
+        )
+
+    def finished(self) -> bool:
+        assert self._lp is not None
+        return self._lp.finished() or self._trouble()
+
+    def stop(self) -> None:
+        if self._lp is not None:
+            self._lp.stop()
+
+    def wait(self) -> None:
+        assert self._lp is not None
+        while not self._lp.finished():
+            if self._trouble():
+                self._lp.stop()
+            time.sleep(0.02)
+
+    def end(self) -> None:
+        assert self._lp is not None and self._thread is not None
+        self._lp.join()
+        self._thread.stop()
+        if self._thread.error is not None:
+            raise self._thread.error
+
+    def frame_options(self) -> FrameOptions:
+        return FrameOptions()
+
+    @property
+    def overruns(self) -> int:
+        return int(self._lp.summary.get("overruns", 0)) if self._lp is not None else 0
+
+    def close(self) -> None:
+        lp = self._lp
+        if lp is not None and lp.proc.is_alive():
+            lp.stop()
+            lp.join()
+        self.ring.close(unlink=True)
