@@ -71,3 +71,30 @@ def test_escape_aborts_and_keeps_the_record_incomplete(tmp_path: Path) -> None:
     n = rec["t"].shape[0]
     assert 100 <= n < 35 * 100  # stopped early, everything up to then kept
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_fast_run_with_a_screen_goes_through_run_frames_and_records_frame_stats(
+    tmp_path: Path,
+) -> None:
+    exp, lab = _configs(3.0)
+    geom = geometry_from_lab(lab)
+    with Screen.open("offscreen", geom, nominal_hz=60.0) as screen:
+        presenter = Presenter(screen, Renderer(geom), "pursuit")
+        res = execute_run(
+            RunPlan("pursuit", 0.0, 2, 5.0),
+            exp,
+            lab,
+            tmp_path,
+            RunOptions(fast=True, fast_frame_hz=10.0),
+            presenter,
+        )
+    rec = read_record(res.path)
+    flips, ticks = rec["frames/flip_ns"], rec["frames/tick"]
+    # 8 simulated seconds at 10 frames per simulated second, each 10 ticks apart (100 Hz)
+    assert res.complete and len(flips) == 80
+    np.testing.assert_array_equal(ticks, np.arange(9, 800, 10))
+    # logged on the loop's virtual clock: each flip at the wake time of the tick it showed
+    wake = dict(zip(rec["timing/tick"], rec["timing/wake_ns"], strict=True))
+    np.testing.assert_array_equal(flips, [wake[k] for k in ticks])
+    assert rec.attrs["frames_dropped"] == 0 and res.dropped_frames == 0
+    assert res.frame_summary

@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.cli.common import open_presenter
     from app.errors import UserError
-    from app.run.execute import RunOptions, execute_run
+    from app.run.execute import RunOptions, StopWord, execute_run
     from app.run.plan import RunPlan
 
     exp, lab = load_configs(args)
@@ -106,4 +106,5 @@ def run(args: argparse.Namespace) -> int:
     if result.complete:
         return 0
     # the record is kept either way; the status says why the run ended early
-    return {"SIGINT": 130, "SIGTERM": 143}.get(result.stop_word, 1)
+    codes = {StopWord.SIGINT: 130, StopWord.SIGTERM: 143}
+    return next((codes[w] for w in result.stops if w in codes), 1)

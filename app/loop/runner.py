@@ -85,6 +85,7 @@ class TickRunner:
         header = task.ring.header
         work_clock = self._work_clock
         idle, every = self._idle, self._idle_every
+        n = task.spec.n_ticks
         budget = -1 if max_ticks is None else max_ticks
         while budget != 0 and not self.finished:
             tick = next(self._ticks, None)
@@ -101,6 +102,8 @@ class TickRunner:
             self.done = done = tick.index + 1
             if idle is not None and done % every == 0:
                 idle(tick.index)
+            if done == n:
+                self.finished = True
             budget -= 1
         return self.done
 

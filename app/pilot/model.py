@@ -105,7 +105,7 @@ def pilot_response(w: np.ndarray | float, p: PilotParams, delay: str = "exact") 
     return p.Kp * (p.tau_L * 1j * w + 1.0) * _delay(w, p.tau_e, delay) * _nms(w, p.w_nm, p.z_nm)
 
 
-def ce_response(w: np.ndarray | float, Kc: float, wb: float, gain_on: str = "input") -> np.ndarray:
+def ce_response(w: np.ndarray | float, Kc: float, wb: float) -> np.ndarray:
     """Frequency response ``K_c / (j w (j w + w_b))`` of the time-invariant CE.
 
     Parameters
@@ -113,16 +113,13 @@ def ce_response(w: np.ndarray | float, Kc: float, wb: float, gain_on: str = "inp
     w : array_like
         Angular frequencies [rad/s], non-zero.
     Kc, wb : float
-        Gain and break frequency [rad/s].
-    gain_on : {"input", "output"}
-        Accepted for symmetry with the CE; the transfer function is the same for both.
+        Gain and break frequency [rad/s]. (Where the CE's gain acts, input or output,
+        changes only its transition, not this time-invariant response.)
 
     Returns
     -------
     ndarray of complex
     """
-    if gain_on not in ("input", "output"):
-        raise ValueError(f"gain_on must be 'input' or 'output', got {gain_on!r}")
     s = 1j * np.asarray(w, dtype=float)
     return Kc / (s * (s + wb))
 

@@ -49,6 +49,7 @@ class RunDriver(Protocol):
     period_ns: int
     #: what the loop process reported of its real-time settings (empty in ``--fast``)
     realtime_report: dict[str, str]
+
     @property
     def error(self) -> str | None:
         """A failure of the loop reported after start-up (None: none)."""

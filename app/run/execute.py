@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -35,7 +36,27 @@ from app.run.drivers import ProcessDriver, RunDriver, State, VirtualClockDriver
 from app.run.plan import RunPlan
 from app.run.recorder import Recorder
 
-__all__ = ["RunOptions", "RunOutcome", "RunPresenter", "RunResult", "execute_run", "record_path"]
+__all__ = [
+    "RunOptions",
+    "RunOutcome",
+    "RunPresenter",
+    "RunResult",
+    "StopWord",
+    "execute_run",
+    "record_path",
+]
+
+
+class StopWord(StrEnum):
+    """Why a run ended early (the record's ``stop_reason`` joins them with commas)."""
+
+    ABORT = "abort"  # Esc
+    QUIT = "quit"  # q or the window's close button
+    SKIP = "skip"  # s at the ready screen
+    SIGINT = "SIGINT"
+    SIGTERM = "SIGTERM"
+    DISK_FULL = "disk full"
+
 
 #: faults that say something about the run but do not invalidate its input
 _BENIGN_FAULTS = frozenset({"recovered"})
@@ -91,7 +112,7 @@ class RunResult:
     complete: bool
     valid: bool
     aborted: bool
-    stop_word: str
+    stops: tuple[StopWord, ...]
     rmse_deg: float
     rmse_ss_deg: float
     timing: TimingStats | None
@@ -102,6 +123,11 @@ class RunResult:
     invalid_reason: str = ""
     realtime: dict[str, str] = field(default_factory=dict)
     wall_s: float = 0.0
+
+    @property
+    def stop_word(self) -> str:
+        """The stop words as the record's ``stop_reason`` writes them (``""``: none)."""
+        return ",".join(self.stops)
 
 
 def record_path(out_dir: Path, stem: str) -> Path:
@@ -149,12 +175,12 @@ def _start_attrs(
 
 
 @contextmanager
-def _stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
+def _stop_on_signals(stop: Callable[[], None]) -> Iterator[list[StopWord]]:
     """SIGINT and SIGTERM end the run cleanly (record kept, marked incomplete)."""
-    caught: list[str] = []
+    caught: list[StopWord] = []
 
     def handler(signum: int, _frame: object) -> None:
-        caught.append(signal.Signals(signum).name)
+        caught.append(StopWord(signal.Signals(signum).name))
         stop()
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -272,7 +298,7 @@ class RunOutcome:
     n_ticks: int
     period_ns: int
     aborted: bool
-    stop_word: str
+    stops: tuple[StopWord, ...]
     frame_log: FrameLogLike | None
     realtime: dict[str, str]
     t0: float
@@ -298,11 +324,15 @@ def _phases(
         word = presenter.wait_ready(opts.auto or not waits)
         if word in ("abort", "quit", "skip"):
             driver.stop()
-            return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
+            return RunResult(
+                None, plan, False, False, True, (StopWord(word),), math.nan, math.nan, None
+            )
         word = presenter.countdown(3, auto_fast=not waits)
         if word in ("abort", "quit"):
             driver.stop()
-            return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
+            return RunResult(
+                None, plan, False, False, True, (StopWord(word),), math.nan, math.nan, None
+            )
     # -- run
     attrs = attrs | {f"rt_{k}": v for k, v in driver.realtime_report.items()}
     writer: RecordWriter | None = RecordWriter(
@@ -311,7 +341,7 @@ def _phases(
     assert writer is not None
     try:
         rec = _recorder(writer, driver.ring, exp, lab)
-        stop_word = ""
+        stops: list[StopWord] = []
         frame_log: FrameLogLike | None = None
         try:
             with _stop_on_signals(driver.stop) as caught, driver.gc_paused():
@@ -321,7 +351,7 @@ def _phases(
                         driver.newest, driver.finished, **driver.frame_options()
                     )
                     if frame_log.aborted:
-                        stop_word = frame_log.stop_word
+                        stops.append(StopWord(frame_log.stop_word))
                         driver.stop()
                 driver.wait()
             driver.end()
@@ -334,15 +364,15 @@ def _phases(
         if driver.error:
             rec.add_faults([math.nan], ["loop_failed"], [driver.error])
         if writer.disk_full:
-            stop_word = "disk full"
+            stops = [StopWord.DISK_FULL]
         outcome = RunOutcome(
             plan=plan,
             writer=writer,
             rec=rec,
             n_ticks=task_spec(exp, lab, plan).n_ticks,
             period_ns=driver.period_ns,
-            aborted=bool(caught) or bool(stop_word) or bool(driver.error),
-            stop_word=stop_word or ",".join(caught),
+            aborted=bool(caught) or bool(stops) or bool(driver.error),
+            stops=tuple(stops or caught),
             frame_log=frame_log,
             realtime=driver.realtime_report,
             t0=t0,
@@ -404,7 +434,7 @@ def _finish(o: RunOutcome) -> RunResult:
         work_p99_us=timing.work_p99_us,
         n_faults=len(rec.faults),
         aborted=o.aborted,
-        stop_reason=o.stop_word,
+        stop_reason=",".join(o.stops),
         end_time_utc=datetime.now(UTC).isoformat(timespec="microseconds"),
         overruns=o.overruns,
         **{f"rt_{k}": v for k, v in o.realtime.items()},
@@ -416,7 +446,7 @@ def _finish(o: RunOutcome) -> RunResult:
         complete=complete,
         valid=valid,
         aborted=o.aborted,
-        stop_word=o.stop_word,
+        stops=o.stops,
         rmse_deg=rec.rmse_deg,
         rmse_ss_deg=rec.rmse_ss_deg,
         timing=timing,

@@ -21,6 +21,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ __all__ = [
     "Attempt",
     "Manifest",
     "RunEntry",
+    "RunStatus",
     "TrainingEntry",
     "manifest_path",
     "now_utc",
@@ -43,13 +45,26 @@ __all__ = [
 FORMAT = "trackexp-session/1"
 MANIFEST_NAME = "session.json"
 
-RUNNING = "running"
-COMPLETE = "complete"
-INVALID = "invalid"
-INCOMPLETE = "incomplete"
-REPEATED = "repeated"
-SKIPPED = "skipped"
-PENDING = "pending"
+
+class RunStatus(StrEnum):
+    """Status of a run or of one attempt; the manifest stores the string."""
+
+    RUNNING = "running"
+    COMPLETE = "complete"
+    INVALID = "invalid"
+    INCOMPLETE = "incomplete"
+    REPEATED = "repeated"
+    SKIPPED = "skipped"
+    PENDING = "pending"
+
+
+RUNNING = RunStatus.RUNNING
+COMPLETE = RunStatus.COMPLETE
+INVALID = RunStatus.INVALID
+INCOMPLETE = RunStatus.INCOMPLETE
+REPEATED = RunStatus.REPEATED
+SKIPPED = RunStatus.SKIPPED
+PENDING = RunStatus.PENDING
 #: a run with one of these statuses is not done again (resume continues after it)
 DONE_STATUSES = frozenset({COMPLETE, INVALID, SKIPPED})
 ATTEMPT_STATUSES = frozenset({RUNNING, COMPLETE, INVALID, INCOMPLETE, REPEATED})

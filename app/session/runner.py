@@ -35,7 +35,7 @@ from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import RecordError, UserError
 from app.record.hdf5 import RESERVE_SUFFIX, partial_name, read_record, recover_partial
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
-from app.run.execute import RunOptions, RunResult, execute_run, record_path
+from app.run.execute import RunOptions, RunResult, StopWord, execute_run, record_path
 from app.run.plan import RunPlan, record_stem
 from app.session import manifest as mf
 from app.session.manifest import Attempt, Manifest, RunEntry, TrainingEntry
@@ -68,7 +68,7 @@ WORDS = ("start", "repeat", "skip", "quit")
 #: in --auto a run that ends incomplete this often in a row stops the session
 _MAX_AUTO_FAILURES = 3
 #: stop words of execute_run that mean "the whole session stops", not only this run
-_SESSION_STOPS = ("quit", "SIGINT", "SIGTERM")
+_SESSION_STOPS = frozenset({StopWord.QUIT, StopWord.SIGINT, StopWord.SIGTERM})
 
 
 # --------------------------------------------------------------------------- names, seeds
@@ -433,9 +433,17 @@ class Prompt:
 Decide = Callable[[Prompt, Any], str]
 
 
-def auto_decide(_prompt: Prompt, _presenter: Any) -> str:
-    """``--auto``: always start."""
-    return "start"
+class _AutoDecide:
+    """``--auto``: always start. ``unattended``: nobody is there to answer, so a run that
+    keeps failing stops the session instead of being tried forever."""
+
+    unattended = True
+
+    def __call__(self, _prompt: Prompt, _presenter: Any) -> str:
+        return "start"
+
+
+auto_decide: Decide = _AutoDecide()
 
 
 def screen_decide(prompt: Prompt, presenter: Any) -> str:
@@ -715,11 +723,11 @@ def run_session(
                     if status == mf.COMPLETE
                     else f"last run {status}: {target.attempts[-1].note}"
                 )
-                if any(w in result.stop_word for w in _SESSION_STOPS):
+                if _SESSION_STOPS.intersection(result.stops):
                     out.state = "stopped"
                     break
                 failures = failures + 1 if status == mf.INCOMPLETE else 0
-                if failures >= _MAX_AUTO_FAILURES and decide is auto_decide:
+                if failures >= _MAX_AUTO_FAILURES and getattr(decide, "unattended", False):
                     raise UserError(
                         f"run {target.index} ({display} {target.case}) ended incomplete "
                         f"{failures} times in a row ({target.attempts[-1].note}); stopping"
@@ -832,6 +840,6 @@ def run_training(
             f"training {number} {display} {plan.case} r{real}: {att.status}, RMSE "
             f"{result.rmse_deg:.3f} deg (steady state {ss}) | {stability.summary(criterion)}"
         )
-        if any(w in result.stop_word for w in _SESSION_STOPS):
+        if _SESSION_STOPS.intersection(result.stops):
             break
     return done, stability
