@@ -311,6 +311,16 @@ class _Route:
     button: ButtonBinding | None
 
 
+def _bad_frame(route: _Route, detail: str) -> tuple[Reading, ...]:
+    """Error readings for every binding a frame carries (a fault, never an exception)."""
+    bad: list[Reading] = []
+    if route.stick is not None:
+        bad.append(StickReading(0.0, "error_value", detail))
+    if route.button is not None:
+        bad.append(ButtonReading(False, "error_value", detail))
+    return tuple(bad)
+
+
 @dataclass(frozen=True)
 class Profile:
     """A wire format for the stick and the button; build it with ``hardware.profiles``.
@@ -353,7 +363,7 @@ class Profile:
         """Readings in one frame: empty for a frame this profile does not use.
 
         One frame can carry both the stick and the button (a J1939 joystick used for both),
-        hence a tuple rather than a single reading. A frame too short for its message
+        hence a tuple rather than a single reading. A frame whose length (DLC) is not its message's
         yields error readings rather than an exception.
 
         Parameters
@@ -375,16 +385,19 @@ class Profile:
             )
         if route is None:
             return ()
+        if len(data) != route.message.length:
+            # why a fault and not a decode: a frame of another length is another device or a
+            # wrong DBC; cantools would ignore the excess bytes and report plausible values
+            detail = (
+                f"{route.message.name}: frame of {len(data)} bytes (DLC), "
+                f"expected {route.message.length} as in the DBC"
+            )
+            return _bad_frame(route, detail)
         try:
             raw = route.message.decode(bytes(data), decode_choices=False, scaling=False)
         except (DecodeError, ValueError) as exc:
             detail = f"{route.message.name}: undecodable frame ({exc})"
-            bad: list[Reading] = []
-            if route.stick is not None:
-                bad.append(StickReading(0.0, "error_value", detail))
-            if route.button is not None:
-                bad.append(ButtonReading(False, "error_value", detail))
-            return tuple(bad)
+            return _bad_frame(route, detail)
         out: list[Reading] = []
         if route.stick is not None:
             out.append(route.stick.decode(raw))  # type: ignore[arg-type]

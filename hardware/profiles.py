@@ -35,19 +35,33 @@ from __future__ import annotations
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import cantools
 import cantools.database.can as cdb
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 from hardware.codec import ButtonBinding, Profile, StickBinding
 from hardware.device import DeviceError
+from hardware.yamlio import YamlFileError, read_yaml_file
 
 __all__ = [
     "BUILTIN_PROFILES",
+    "ButtonMapping",
+    "CanMapping",
     "ProfileError",
+    "StickMapping",
     "load_profile",
     "profile_from_mapping",
+    "validate_mapping",
 ]
 
 
@@ -112,33 +126,174 @@ BUILTIN_PROFILES: Mapping[str, Mapping[str, Any]] = {
     "lab": _LAB,
 }
 
-_STICK_KEYS = {
-    "message",
-    "signal",
-    "encoding",
-    "scale",
-    "full_scale",
-    "sign",
-    "source_address",
-    "valid_signal",
-    "valid_values",
-    "error_values",
-    "not_available_values",
-    "max_valid",
-    "negative_signal",
-    "positive_signal",
-    "neutral_signal",
-}
-_BUTTON_KEYS = {
-    "message",
-    "signal",
-    "encoding",
-    "source_address",
-    "pressed_values",
-    "released_values",
-    "valid_signal",
-    "valid_values",
-}
+_NAME = Annotated[str, StringConstraints(min_length=1, max_length=200)]
+_ADDRESS = Annotated[int, Field(ge=0, le=0xFD)]
+_RAW = Annotated[int, Field(ge=0, le=2**64 - 1)]
+#: finite numbers with a sane range (a NaN scale made every sample NaN in a "valid" run)
+_NUMBER = Annotated[float, Field(ge=-1e12, le=1e12)]
+
+
+def _raw_values(value: Any) -> Any:
+    # one raw value may be written without brackets; null means none
+    if value is None:
+        return []
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, list | tuple | set | frozenset) or not all(
+        isinstance(v, int) and not isinstance(v, bool) for v in value
+    ):
+        raise ValueError(f"a list of integer raw values, got {value!r}")
+    return frozenset(value)
+
+
+_RawValues = Annotated[frozenset[_RAW], BeforeValidator(_raw_values)]
+_MODEL = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+def _at(key: str, expected: str) -> ValueError:
+    # a model validator's error belongs to one of its fields: "@key: expected"
+    return ValueError(f"@{key}: {expected}")
+
+
+class StickMapping(BaseModel):
+    """The ``stick`` section of a mapping (see the module docstring)."""
+
+    model_config = _MODEL
+
+    message: _NAME
+    signal: _NAME
+    encoding: Literal["linear", "j1939_magnitude"] = "linear"
+    scale: _NUMBER | None = None
+    full_scale: _NUMBER | None = None
+    sign: _NUMBER = 1.0
+    source_address: _ADDRESS | None = None
+    valid_signal: _NAME | None = None
+    valid_values: _RawValues = frozenset({1})
+    error_values: _RawValues = frozenset()
+    not_available_values: _RawValues = frozenset()
+    max_valid: _NUMBER | None = None
+    negative_signal: _NAME | None = None
+    positive_signal: _NAME | None = None
+    neutral_signal: _NAME | None = None
+
+    @model_validator(mode="after")
+    def _scale(self) -> StickMapping:
+        if (self.scale is None) == (self.full_scale is None):
+            raise _at("scale", "exactly one of scale (deg per unit) or full_scale")
+        if self.full_scale == 0:
+            raise _at("full_scale", "a non-zero signal value at full deflection")
+        if self.scale == 0:
+            raise _at("scale", "a non-zero number of degrees per signal unit")
+        if self.sign not in (1.0, -1.0):
+            raise _at("sign", f"1 or -1, got {self.sign:g}")
+        return self
+
+    def deg_per_unit(self, max_deflection_deg: float) -> float:
+        """Degrees per signal unit, the sign folded in."""
+        scale = self.scale if self.full_scale is None else max_deflection_deg / self.full_scale
+        assert scale is not None
+        return scale * self.sign
+
+
+class ButtonMapping(BaseModel):
+    """The ``button`` section of a mapping."""
+
+    model_config = _MODEL
+
+    message: _NAME
+    signal: _NAME
+    encoding: Literal["bit", "j1939_status"] = "bit"
+    source_address: _ADDRESS | None = None
+    pressed_values: _RawValues = frozenset({1})
+    released_values: _RawValues = frozenset({0})
+    valid_signal: _NAME | None = None
+    valid_values: _RawValues = frozenset({1})
+
+    @model_validator(mode="after")
+    def _distinct(self) -> ButtonMapping:
+        if self.pressed_values & self.released_values:
+            raise _at("pressed_values", "raw values distinct from released_values")
+        return self
+
+
+class CanMapping(BaseModel):
+    """A whole mapping file: the DBC and the stick's and the button's sections."""
+
+    model_config = _MODEL
+
+    dbc: _NAME
+    stick: StickMapping
+    button: ButtonMapping
+
+
+_SECTIONS: dict[str, type[BaseModel]] = {"stick": StickMapping, "button": ButtonMapping}
+
+
+def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
+    """One pydantic error as (dotted key, what was expected), in the mapping's words."""
+    loc = [str(p) for p in error["loc"] if not isinstance(p, int)]
+    kind, msg = error["type"], str(error["msg"])
+    got = error.get("input")
+    if kind == "value_error":
+        msg = msg.removeprefix("Value error, ")
+    if kind == "value_error" and msg.startswith("@"):
+        field, _, expected = msg.partition("@")[2].partition(": ")
+        return ".".join([*loc, field]), expected
+    key = ".".join(loc)
+    if kind == "value_error":
+        return key, msg
+    if kind == "extra_forbidden":
+        model = _SECTIONS.get(loc[0]) if len(loc) > 1 else CanMapping
+        allowed = sorted(model.model_fields) if model else []
+        if model is CanMapping:
+            return key, "only the keys dbc, stick, button"
+        return key, f"one of {', '.join(allowed)}"
+    if kind == "missing":
+        return key, "a section (required)" if len(loc) == 1 and loc[0] != "dbc" else (
+            "the path of a DBC file" if loc == ["dbc"] else "a name (required)"
+        )
+    if kind in ("model_type", "dataclass_type", "model_attributes_type", "dict_type"):
+        return key, "a mapping (key: value lines)"
+    if kind == "finite_number":
+        return key, f"a finite number, got {got!r}"
+    if (
+        kind.startswith(("float", "int"))
+        and "parsing" in kind
+        or kind in ("float_type", "int_type")
+    ):
+        what = "an integer raw value" if loc[-1].endswith("values") else "a number"
+        return key, f"{what}, got {got!r}"
+    if kind.startswith(("string", "str")):
+        return key, f"a name, got {got!r}"
+    if kind == "literal_error":
+        return key, f"{msg[0].lower()}{msg[1:]}, got {got!r}"
+    if loc and loc[-1] == "source_address":
+        return key, f"a J1939 source address 0..253 (0x00..0xFD), got {got!r}"
+    return key, f"{msg[0].lower()}{msg[1:]}" + (
+        "" if isinstance(got, dict | list) else f", got {got!r}"
+    )
+
+
+def validate_mapping(mapping: Any, source: str) -> CanMapping:
+    """Check a parsed mapping file against :class:`CanMapping` (no DBC needed).
+
+    Raises
+    ------
+    ProfileError
+        The first problem, naming ``source``, the dotted key and what was expected.
+    """
+    if not isinstance(mapping, Mapping):
+        raise ProfileError(source, "", "a mapping with keys dbc, stick, button")
+    for key in ("stick", "button"):
+        if key in mapping and not isinstance(mapping[key], Mapping):
+            raise ProfileError(source, key, "a mapping (key: value lines)")
+    try:
+        return CanMapping.model_validate(mapping)
+    except ValidationError as exc:
+        errors = exc.errors()
+        # report the first one in file order: top-level keys first, then the sections'
+        key, expected = _describe(errors[0])
+        raise ProfileError(source, key, expected) from None
 
 
 def _load_dbc(path: Path, source: str) -> cdb.Database:
@@ -152,96 +307,39 @@ def _load_dbc(path: Path, source: str) -> cdb.Database:
     return db
 
 
-class _Section:
-    """Typed access to one mapping section with file/key-named errors."""
-
-    def __init__(self, source: str, prefix: str, data: Any, allowed: set[str]) -> None:
-        if not isinstance(data, Mapping):
-            raise ProfileError(source, prefix, "a mapping (key: value lines)")
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ProfileError(
-                source, f"{prefix}.{unknown[0]}", f"one of {', '.join(sorted(allowed))}"
-            )
-        self.source, self.prefix, self.data = source, prefix, data
-
-    def _err(self, key: str, expected: str) -> ProfileError:
-        return ProfileError(self.source, f"{self.prefix}.{key}", expected)
-
-    def str_(self, key: str, default: str | None = None, required: bool = False) -> str | None:
-        value = self.data.get(key, default)
-        if value is None:
-            if required:
-                raise self._err(key, "a name (required)")
-            return None
-        if not isinstance(value, str) or not value:
-            raise self._err(key, f"a name, got {value!r}")
-        return value
-
-    def number(self, key: str, default: float | None = None) -> float | None:
-        value = self.data.get(key, default)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self._err(key, f"a number, got {value!r}")
-        return float(value)
-
-    def ints(self, key: str, default: list[int]) -> frozenset[int]:
-        value = self.data.get(key, default)
-        if value is None:
-            value = []
-        if isinstance(value, int) and not isinstance(value, bool):
-            value = [value]
-        if not isinstance(value, list) or not all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        ):
-            raise self._err(key, f"a list of integer raw values, got {value!r}")
-        return frozenset(value)
-
-    def address(self, key: str, default: int | None) -> int | None:
-        value = self.data.get(key, default)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0xFD:
-            raise self._err(key, f"a J1939 source address 0..253 (0x00..0xFD), got {value!r}")
-        return value
-
-    def choice(self, key: str, default: str, options: tuple[str, ...]) -> str:
-        value = self.data.get(key, default)
-        if value not in options:
-            raise self._err(key, f"one of {', '.join(options)}, got {value!r}")
-        return str(value)
-
-
-def _message(db: cdb.Database, sec: _Section, dbc_name: str) -> cdb.Message:
-    name = sec.str_("message", required=True)
+def _message(db: cdb.Database, source: str, section: str, name: str, dbc_name: str) -> cdb.Message:
     try:
         return db.get_message_by_name(name)
     except KeyError:
         names = ", ".join(m.name for m in db.messages) or "none"
-        raise sec._err(
-            "message", f"a message of {dbc_name}; it has no {name!r} (it has: {names})"
+        raise ProfileError(
+            source,
+            f"{section}.message",
+            f"a message of {dbc_name}; it has no {name!r} (it has: {names})",
         ) from None
 
 
-def _signal(message: cdb.Message, sec: _Section, key: str, dbc_name: str, required: bool) -> Any:
-    name = sec.str_(key, required=required)
+def _signal(
+    message: cdb.Message, source: str, section: str, key: str, name: str | None, dbc_name: str
+) -> str | None:
     if name is None:
         return None
     names = {s.name for s in message.signals}
     if name not in names:
-        raise sec._err(
-            key,
+        raise ProfileError(
+            source,
+            f"{section}.{key}",
             f"a signal of message {message.name} in {dbc_name}; it has no {name!r} "
             f"(it has: {', '.join(sorted(names))})",
         )
     return name
 
 
-def _check_address(sec: _Section, message: cdb.Message, sa: int | None) -> None:
+def _check_address(source: str, section: str, message: cdb.Message, sa: int | None) -> None:
     if sa is not None and not message.is_extended_frame:
-        raise sec._err(
-            "source_address",
+        raise ProfileError(
+            source,
+            f"{section}.source_address",
             f"no source address: message {message.name} has an 11-bit id "
             f"0x{message.frame_id:03X} (source addresses are for 29-bit J1939 ids)",
         )
@@ -257,6 +355,9 @@ def profile_from_mapping(
     name: str | None = None,
 ) -> Profile:
     """Build a :class:`~hardware.codec.Profile` from a mapping (parsed YAML or built-in).
+
+    The mapping is checked against :class:`CanMapping` first (types, ranges, unknown keys),
+    then against its DBC (message and signal names, 11- or 29-bit ids).
 
     Parameters
     ----------
@@ -278,82 +379,63 @@ def profile_from_mapping(
     ProfileError
         Naming the file, the key and what was expected.
     """
-    if not isinstance(mapping, Mapping):
-        raise ProfileError(source, "", "a mapping with keys dbc, stick, button")
-    unknown = sorted(set(mapping) - {"dbc", "stick", "button"})
-    if unknown:
-        raise ProfileError(source, unknown[0], "only the keys dbc, stick, button")
-    if not max_deflection_deg > 0:
-        raise ProfileError(source, "max_deflection_deg", f"> 0, got {max_deflection_deg}")
-    dbc = mapping.get("dbc")
-    if not isinstance(dbc, str) or not dbc:
-        raise ProfileError(source, "dbc", "the path of a DBC file")
+    if not 0 < max_deflection_deg <= 90:  # also False for NaN
+        raise ProfileError(source, "max_deflection_deg", f"0 < deg <= 90, got {max_deflection_deg}")
+    m = validate_mapping(mapping, source)
     if base_dir is None:
-        dbc_path = Path(str(resources.files("hardware") / "profiles" / dbc))
+        dbc_path = Path(str(resources.files("hardware") / "profiles" / m.dbc))
     else:
-        dbc_path = Path(dbc) if Path(dbc).is_absolute() else base_dir / dbc
+        dbc_path = Path(m.dbc) if Path(m.dbc).is_absolute() else base_dir / m.dbc
     db = _load_dbc(dbc_path, source)
     dbc_name = dbc_path.name
-
-    for key in ("stick", "button"):
-        if key not in mapping:
-            raise ProfileError(source, key, "a section (required)")
-    st = _Section(source, "stick", mapping["stick"], _STICK_KEYS)
-    bt = _Section(source, "button", mapping["button"], _BUTTON_KEYS)
+    st, bt = m.stick, m.button
 
     # -- stick
-    smsg = _message(db, st, dbc_name)
-    ssig = _signal(smsg, st, "signal", dbc_name, required=True)
-    encoding = st.choice("encoding", "linear", ("linear", "j1939_magnitude"))
-    scale, full_scale = st.number("scale"), st.number("full_scale")
-    if (scale is None) == (full_scale is None):
-        raise st._err("scale", "exactly one of scale (deg per unit) or full_scale")
-    if full_scale is not None:
-        if full_scale == 0:
-            raise st._err("full_scale", "a non-zero signal value at full deflection")
-        scale = max_deflection_deg / full_scale
-    assert scale is not None
-    if scale == 0:
-        raise st._err("scale", "a non-zero number of degrees per signal unit")
-    sign = st.number("sign", 1.0)
-    if sign not in (1.0, -1.0):
-        raise st._err("sign", f"1 or -1, got {sign:g}")
-    s_sa = stick_sa if stick_sa is not None else st.address("source_address", None)
-    _check_address(st, smsg, s_sa)
-    neg = _signal(smsg, st, "negative_signal", dbc_name, encoding == "j1939_magnitude")
-    pos = _signal(smsg, st, "positive_signal", dbc_name, encoding == "j1939_magnitude")
+    smsg = _message(db, source, "stick", st.message, dbc_name)
+
+    def ssig(key: str, value: str | None) -> str | None:
+        return _signal(smsg, source, "stick", key, value, dbc_name)
+
+    s_sa = stick_sa if stick_sa is not None else st.source_address
+    _check_address(source, "stick", smsg, s_sa)
+    magnitude = st.encoding == "j1939_magnitude"
+    for key in ("negative_signal", "positive_signal"):
+        if magnitude and getattr(st, key) is None:
+            raise ProfileError(source, f"stick.{key}", "a name (required)")
+    signal = ssig("signal", st.signal)
+    assert signal is not None
     stick = StickBinding(
         message=smsg,
-        signal=ssig,
-        deg_per_unit=scale * sign,
+        signal=signal,
+        deg_per_unit=st.deg_per_unit(max_deflection_deg),
         source_address=s_sa,
-        encoding=encoding,  # type: ignore[arg-type]
-        valid_signal=_signal(smsg, st, "valid_signal", dbc_name, False),
-        valid_values=st.ints("valid_values", [1]),
-        error_values=st.ints("error_values", []),
-        not_available_values=st.ints("not_available_values", []),
-        max_valid=st.number("max_valid"),
-        negative_signal=neg,
-        positive_signal=pos,
-        neutral_signal=_signal(smsg, st, "neutral_signal", dbc_name, False),
+        encoding=st.encoding,
+        valid_signal=ssig("valid_signal", st.valid_signal),
+        valid_values=st.valid_values,
+        error_values=st.error_values,
+        not_available_values=st.not_available_values,
+        max_valid=st.max_valid,
+        negative_signal=ssig("negative_signal", st.negative_signal),
+        positive_signal=ssig("positive_signal", st.positive_signal),
+        neutral_signal=ssig("neutral_signal", st.neutral_signal),
     )
 
     # -- button
-    bmsg = _message(db, bt, dbc_name)
-    b_sa = button_sa if button_sa is not None else bt.address("source_address", None)
-    _check_address(bt, bmsg, b_sa)
+    bmsg = _message(db, source, "button", bt.message, dbc_name)
+    b_sa = button_sa if button_sa is not None else bt.source_address
+    _check_address(source, "button", bmsg, b_sa)
+    bsignal = _signal(bmsg, source, "button", "signal", bt.signal, dbc_name)
+    assert bsignal is not None
     button = ButtonBinding(
         message=bmsg,
-        signal=_signal(bmsg, bt, "signal", dbc_name, required=True),
+        signal=bsignal,
         source_address=b_sa,
-        encoding=bt.choice("encoding", "bit", ("bit", "j1939_status")),  # type: ignore[arg-type]
-        pressed_values=bt.ints("pressed_values", [1]),
-        released_values=bt.ints("released_values", [0]),
-        valid_signal=_signal(bmsg, bt, "valid_signal", dbc_name, False),
-        valid_values=bt.ints("valid_values", [1]),
+        encoding=bt.encoding,
+        pressed_values=bt.pressed_values,
+        released_values=bt.released_values,
+        valid_signal=_signal(bmsg, source, "button", "valid_signal", bt.valid_signal, dbc_name),
+        valid_values=bt.valid_values,
     )
-    if button.pressed_values & button.released_values:
-        raise bt._err("pressed_values", "raw values distinct from released_values")
     try:
         return Profile(
             name=name or source,
@@ -408,16 +490,10 @@ def load_profile(
         raise ProfileError(
             key, "", f"a built-in profile ({', '.join(BUILTIN_PROFILES)}) or a .yaml mapping file"
         )
-    import yaml
-
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ProfileError(key, "", f"a readable mapping file ({exc.strerror})") from exc
-    try:
-        mapping = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ProfileError(key, "", f"valid YAML ({exc})") from exc
+        mapping = read_yaml_file(path, "a readable mapping file (YAML, a CAN profile)")
+    except YamlFileError as exc:
+        raise ProfileError(exc.source, exc.key, exc.expected) from None
     return profile_from_mapping(
         mapping,
         source=key,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -220,9 +221,9 @@ def _parse_rows(rows: Sequence[Sequence[str]], source: str) -> CsvWaveform:
 
 def load_csv_waveform(path: Path) -> CsvWaveform:
     """Read a CSV script: rows ``t, angle_deg[, button]``; a header line is allowed."""
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read CSV script ({exc.strerror})") from None
+    from hardware.yamlio import read_text_utf8
+
+    # a YamlFileError is a ValueError naming the file: missing, unreadable or not UTF-8
+    text = read_text_utf8(path, "a CSV script (t, angle[, button])")
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     return _parse_rows(rows, str(path))

@@ -10,9 +10,25 @@ from typing import Any
 
 from app.config import ExperimentConfig, LabConfig, load_config
 from app.config.loader import parse_override
-from app.errors import ConfigError
+from app.errors import ConfigError, UserError
 
 SCREENS = ("offscreen", "none", "window", "fullscreen")
+#: seeds are stored as 64-bit integers in records and manifests
+SEED_MAX = 2**63 - 1
+
+
+def check_seed(seed: int | None, flag: str = "--seed") -> None:
+    """Refuse a seed that a record's 64-bit attribute cannot hold."""
+    if seed is not None and not 0 <= seed <= SEED_MAX:
+        raise UserError(f"{flag} {seed}: expected an integer from 0 to 2**63 - 1")
+
+
+def check_finite(value: float | None, flag: str, low: float, high: float, unit: str = "") -> None:
+    """Refuse a flag's number that is NaN, infinite or outside ``[low, high]``."""
+    if value is None:
+        return
+    if not low <= value <= high:  # also False for NaN
+        raise UserError(f"{flag} {value:g}: expected a number from {low:g} to {high:g}{unit}")
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:

@@ -64,7 +64,19 @@ def run(args: argparse.Namespace) -> int:
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
 
+    from app.cli.common import check_seed
+    from app.ids import check_participant_id
+
+    if args.participant:
+        check_participant_id(args.participant)
+    check_seed(args.seed)
     exp, lab = load_configs(args)
+    training = exp.forcing.training_realization
+    if args.realization == training and not args.training:
+        raise UserError(
+            f"--realization {training}: the training realization is not used for measurement "
+            "(Table 6); expected a measurement realization, or add --training"
+        )
     if args.G != 0 and args.G not in exp.G_values:
         raise UserError(
             f"--G {args.G:g}: expected 0 or one of the experiment's G values {list(exp.G_values)}"

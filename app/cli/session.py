@@ -79,8 +79,9 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
 
     if args.participant < 1:
         raise UserError(f"--participant {args.participant}: expected a number >= 1")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
+    from app.cli.common import check_seed
+
+    check_seed(args.seed)
     directory = args.experiment
     if directory is None:
         # resuming without --experiment: the folder the session was started with

@@ -122,10 +122,23 @@ def run(args: argparse.Namespace) -> int:
     from hardware.scripted import Presses, Script, parse_waveform
     from hardware.sender import StickSender
 
-    if not args.rate > 0:
-        raise UserError(f"--rate: expected a positive rate in Hz, got {args.rate}")
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    from app.cli.common import check_finite, check_seed
+
+    if not 0 < args.rate <= 10_000:
+        raise UserError(f"--rate {args.rate:g}: expected a rate from 0 to 10000 Hz (not 0)")
+    if args.duration is not None and not 0 < args.duration <= 1e7:
+        raise UserError(f"--duration {args.duration:g}: expected a positive number of seconds")
+    for t in args.press:
+        check_finite(t, "--press", 0.0, 1e7, " s after the start")
+    if not 0 < args.press_duration <= 3600:  # also False for NaN
+        raise UserError(
+            f"--press-duration {args.press_duration:g}: expected a positive number of seconds"
+        )
+    for flag, sa in (("--stick-sa", args.stick_sa), ("--button-sa", args.button_sa)):
+        if not 0 <= sa <= 0xFD:
+            raise UserError(f"{flag} {sa}: expected a J1939 source address 0..253 (0x00..0xFD)")
+    check_finite(args.max_deflection, "--max-deflection", 0.1, 90.0, " deg")
+    check_seed(args.seed)
     try:
         profile = load_profile(
             args.can_profile,

@@ -48,8 +48,10 @@ def run(args: argparse.Namespace) -> int:
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
 
-    if args.seconds < _RUN_IN_S + 1:
-        raise UserError(f"--seconds {args.seconds:g}: expected at least {_RUN_IN_S + 1:g}")
+    from app.cli.common import check_finite
+
+    # the measurement window is at most an hour (experiment.measurement_s)
+    check_finite(args.seconds, "--seconds", _RUN_IN_S + 1, 3600 + _RUN_IN_S, " s")
     args.set = [
         *args.set,
         f"experiment.measurement_s={args.seconds - _RUN_IN_S}",

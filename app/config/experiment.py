@@ -15,25 +15,37 @@ from pydantic.dataclasses import dataclass
 
 from app.dynamics.forcing import A_T_RAD, BASE_PERIOD_S, N_T, REALIZATION_PHASES
 
-_STRICT = ConfigDict(extra="forbid")
+#: allow_inf_nan=False: .inf / .nan are refused everywhere (why: an infinite run length or
+#: gain reaches numpy as an endless allocation or an all-NaN record)
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+
+
+#: seconds: nothing in one run lasts longer than an hour (a run is ~60 s)
+Seconds = Annotated[float, Field(gt=0, le=3600)]
+SecondsOrZero = Annotated[float, Field(ge=0, le=3600)]
+#: gains, rates and frequencies: 1e4 is far beyond any controlled element or pilot
+Gain = Annotated[float, Field(gt=0, le=1e4)]
+GainOrZero = Annotated[float, Field(ge=0, le=1e4)]
 
 
 @dataclass(frozen=True, config=_STRICT)
 class ForcingConfig:
     """Multisine forcing function (Table 2) and its realizations (Table 6)."""
 
-    n_t: tuple[Annotated[int, Field(gt=0)], ...] = N_T
-    A_t_rad: tuple[Positive, ...] = A_T_RAD
-    base_period_s: Positive = BASE_PERIOD_S
-    realizations: dict[Annotated[int, Field(ge=1)], tuple[float, ...]] = field(
-        default_factory=lambda: dict(REALIZATION_PHASES)
-    )
-    training_realization: Annotated[int, Field(ge=1)] = 6
+    n_t: tuple[Annotated[int, Field(gt=0, le=10_000)], ...] = Field(N_T, max_length=100)
+    #: amplitudes in rad (1 rad is 57 deg, far beyond the stick)
+    A_t_rad: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] = Field(A_T_RAD, max_length=100)
+    base_period_s: Seconds = BASE_PERIOD_S
+    realizations: dict[
+        Annotated[int, Field(ge=1, le=1000)],
+        tuple[Annotated[float, Field(ge=-1000, le=1000)], ...],
+    ] = field(default_factory=lambda: dict(REALIZATION_PHASES))
+    training_realization: Annotated[int, Field(ge=1, le=1000)] = 6
     #: raised-cosine fade-in from the run's first sample (SPEC decision)
-    fade_in_s: NonNegative = 2.0
+    fade_in_s: SecondsOrZero = 2.0
 
     @model_validator(mode="after")
     def _shapes(self) -> ForcingConfig:
@@ -59,33 +71,33 @@ class ForcingConfig:
 class DynamicsConfig:
     """One steady state of H_CE = K_c / (s (s + w_b))."""
 
-    Kc: Positive
-    wb: NonNegative
+    Kc: Gain
+    wb: GainOrZero
 
 
 @dataclass(frozen=True, config=_STRICT)
 class PilotConfig:
     """The simulated pilot (SPEC section 3; Eq. 3, Table 1, Table 3, Appendix C)."""
 
-    w_nm: Positive = 15.0
-    z_nm: Positive = 0.7
+    w_nm: Gain = 15.0
+    z_nm: Annotated[float, Field(gt=0, le=10)] = 0.7
     #: crossover frequency and effective delay per dynamics (Table 1, from the VAR of Eq. 4)
-    dyn1_w_c: Positive = 3.17
-    dyn1_tau_e: Positive = 0.183
-    dyn2_w_c: Positive = 2.80
-    dyn2_tau_e: Positive = 0.323
+    dyn1_w_c: Gain = 3.17
+    dyn1_tau_e: Annotated[float, Field(gt=0, le=10)] = 0.183
+    dyn2_w_c: Gain = 2.80
+    dyn2_tau_e: Annotated[float, Field(gt=0, le=10)] = 0.323
     #: remnant filter K_n / (tau_n s + 1)^2 and its power ratio (Eq. C.8; Table 3: 5-20 %)
-    tau_n: Positive = 0.06
+    tau_n: Annotated[float, Field(gt=0, le=10)] = 0.06
     P_n: Annotated[float, Field(ge=0, lt=1)] = 0.15
     #: Table 3: pilot gain multiplier 0.25-1.0
-    Kp_mult: Positive = 1.0
+    Kp_mult: Annotated[float, Field(gt=0, le=100)] = 1.0
     #: delayed adaptation: M_pilot = M + dM (Table 3: 0-6 s); G_pilot 0 = the run's own G
-    dM_s: NonNegative = 3.0
+    dM_s: SecondsOrZero = 3.0
     #: per-run spread of dM: uniform in dM_s +/- dM_spread_s, drawn from the run's pilot seed
     #: (0: every simulated press comes exactly at M + dM_s)
-    dM_spread_s: NonNegative = 0.0
-    G_pilot: NonNegative = 0.0
-    press_duration_s: Positive = 0.3
+    dM_spread_s: SecondsOrZero = 0.0
+    G_pilot: GainOrZero = 0.0
+    press_duration_s: Annotated[float, Field(gt=0, le=60)] = 0.3
 
 
 @dataclass(frozen=True, config=_STRICT)
@@ -97,16 +109,19 @@ class ExperimentConfig:
     dyn1: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(Kc=15.0, wb=20.0))
     dyn2: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(Kc=2.0, wb=0.2))
     #: transition rates of the DYN12 cases (Table 7); G = 0 is DYN1
-    G_values: tuple[Positive, ...] = (0.5, 2.94, 5.88, 100.0)
+    G_values: tuple[Gain, ...] = Field((0.5, 2.94, 5.88, 100.0), max_length=100)
     #: centre of the sigmoid on the measurement clock
-    M_s: NonNegative = 35.0
-    run_in_choices_s: tuple[NonNegative, ...] = (5.0, 10.0, 15.0)
-    measurement_s: Positive = 50.0
+    M_s: SecondsOrZero = 35.0
+    run_in_choices_s: tuple[Annotated[float, Field(ge=0, le=600)], ...] = Field(
+        (5.0, 10.0, 15.0), min_length=1, max_length=100
+    )
+    #: at most an hour (why: the record and the forcing are built for the whole run)
+    measurement_s: Seconds = 50.0
     #: DYN1 steady state used for sigma and the RMSE: 0 <= t < steady_state_s
-    steady_state_s: Positive = 30.0
+    steady_state_s: Seconds = 30.0
     #: SPEC decision: the gain acts on the input (control effectiveness); "output" = seed Eq. A.3
     gain_on: Literal["input", "output"] = "input"
-    max_deflection_deg: Positive = 15.0
+    max_deflection_deg: Annotated[float, Field(gt=0, le=90)] = 15.0
     pilot: PilotConfig = field(default_factory=PilotConfig)
 
     @model_validator(mode="after")

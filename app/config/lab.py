@@ -8,7 +8,8 @@ from typing import Annotated, Literal
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
-_STRICT = ConfigDict(extra="forbid")
+#: allow_inf_nan=False: .inf / .nan are refused everywhere; every number has a finite range
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 Positive = Annotated[float, Field(gt=0)]
 Color = tuple[
     Annotated[int, Field(ge=0, le=255)],
@@ -31,17 +32,17 @@ class LoopConfig:
 @dataclass(frozen=True, config=_STRICT)
 class ScreenConfig:
     mode: Literal["offscreen", "window", "fullscreen", "none"] = "offscreen"
-    monitor: Annotated[int, Field(ge=0)] = 0
+    monitor: Annotated[int, Field(ge=0, le=63)] = 0
     vsync: bool = True
     width_px: Annotated[int, Field(ge=64, le=16384)] = 1920
     height_px: Annotated[int, Field(ge=64, le=16384)] = 1080
     #: scale: either px_per_deg, or the screen's width in mm plus mm per degree;
     #: neither: 80 px/deg (the display's default, see app.display.geometry)
-    px_per_deg: Annotated[float, Field(gt=0)] | None = None
-    width_mm: Annotated[float, Field(gt=0)] | None = None
-    mm_per_deg: Annotated[float, Field(gt=0)] | None = None
-    target_size_px: Annotated[int, Field(ge=2)] = 64
-    follower_size_px: Annotated[int, Field(ge=1)] = 40
+    px_per_deg: Annotated[float, Field(gt=0, le=1000)] | None = None
+    width_mm: Annotated[float, Field(gt=0, le=10_000)] | None = None
+    mm_per_deg: Annotated[float, Field(gt=0, le=1000)] | None = None
+    target_size_px: Annotated[int, Field(ge=2, le=4096)] = 64
+    follower_size_px: Annotated[int, Field(ge=1, le=4096)] = 40
     target_color: Color = (255, 255, 255)
     follower_color: Color = (0, 200, 0)
     background: Color = (20, 20, 20)
@@ -50,7 +51,7 @@ class ScreenConfig:
     #: nominal refresh when the driver does not report one (offscreen)
     refresh_hz: Annotated[float, Field(ge=10, le=500)] = 60.0
     #: seconds the score stays up after a run when nobody presses a key (auto mode)
-    score_hold_s: Annotated[float, Field(ge=0)] = 2.0
+    score_hold_s: Annotated[float, Field(ge=0, le=3600)] = 2.0
 
     @model_validator(mode="after")
     def _scale(self) -> ScreenConfig:
@@ -71,7 +72,7 @@ class CanConfig:
     profile: str = "j1939-bjm1"
     interface: str = "virtual"
     channel: str = "trackexp"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
+    bitrate: Annotated[int, Field(gt=0, le=10_000_000)] | None = None
     stick_sa: Annotated[int, Field(ge=0, le=253)] = 0x33
     button_sa: Annotated[int, Field(ge=0, le=253)] = 0x34
 
@@ -94,7 +95,7 @@ class RealtimeConfig:
 
     sched_fifo: bool = False
     fifo_priority: Annotated[int, Field(ge=1, le=99)] = 50
-    cpu_affinity: tuple[Annotated[int, Field(ge=0)], ...] = ()
+    cpu_affinity: tuple[Annotated[int, Field(ge=0, le=4095)], ...] = Field((), max_length=4096)
     cpu_dma_latency: bool = False
     lock_memory: bool = False
 
@@ -103,9 +104,9 @@ class RealtimeConfig:
 class TimingLimits:
     """Pass/fail limits of ``trackexp timing-check``."""
 
-    p99_lateness_us: Positive = 1000.0
-    max_lateness_ms: Positive = 20.0
-    max_missed_ticks: Annotated[int, Field(ge=0)] = 0
+    p99_lateness_us: Annotated[float, Field(gt=0, le=1e6)] = 1000.0
+    max_lateness_ms: Annotated[float, Field(gt=0, le=1e5)] = 20.0
+    max_missed_ticks: Annotated[int, Field(ge=0, le=1_000_000_000)] = 0
     max_dropped_frames_pct: Annotated[float, Field(ge=0, le=100)] = 1.0
 
 

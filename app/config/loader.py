@@ -7,6 +7,7 @@ error; we only translate its report into "file: key: expected").
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ import yaml
 from pydantic import TypeAdapter, ValidationError
 
 from app.errors import ConfigError
+from hardware.yamlio import YamlFileError, load_yaml_text, read_yaml_file
 
 T = TypeVar("T")
 
@@ -29,22 +31,13 @@ def read_yaml_mapping(path: Path, what: str = "a YAML configuration file") -> di
     Every configuration-like file of the application (experiment, lab file,
     run-table definition, analysis definitions) is read here, so all of them
     fail the same way: a :class:`ConfigError` naming the file, the line and
-    what was expected.
+    what was expected. A key given twice in one mapping is an error, and so is
+    text that is not UTF-8 (see :mod:`hardware.yamlio`).
     """
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", f"no such file; expected {what}") from None
-    except OSError as exc:
-        raise ConfigError(str(path), "", f"cannot be read ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(path), where, f"malformed YAML: {exc.problem}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "", f"malformed YAML: {exc}") from None
+        data = read_yaml_file(path, what)
+    except YamlFileError as exc:
+        raise ConfigError(exc.source, exc.key, exc.expected) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -75,14 +68,42 @@ def _nest(dotted: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _default_sections(
+    cls: type[Any], data: dict[str, Any], dotted: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``data`` with each section a dotted override reaches filled in from the defaults.
+
+    Why: ``--set experiment.dyn1.Kc=10`` changes one value of a section whose fields have
+    no defaults of their own (``dyn1`` and ``dyn2`` differ); without this, the section
+    would be rebuilt from the one key and fail with "dyn1.wb: field required".
+    """
+    try:
+        base = to_plain(cls())
+    except Exception:  # a class without defaults: nothing to fill in
+        return data
+    out = copy.deepcopy(data)
+    for key in dotted:
+        node: Any = out
+        ref: Any = base
+        for part in key.split(".")[:-1]:
+            if not isinstance(ref, dict) or not isinstance(ref.get(part), dict):
+                break
+            if not isinstance(node, dict):
+                break
+            if part not in node:
+                node[part] = copy.deepcopy(ref[part])
+            node, ref = node[part], ref[part]
+    return out
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``key.sub=value`` (value read as YAML) from a ``--set`` flag."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise ConfigError("--set", text, "expected KEY=VALUE, e.g. loop.rate_hz=500")
     try:
-        return key.strip(), yaml.safe_load(value)
-    except yaml.YAMLError:
+        return key.strip(), load_yaml_text(value, "--set")
+    except YamlFileError:
         raise ConfigError("--set", key, f"value {value!r} is not valid YAML") from None
 
 
@@ -131,7 +152,7 @@ def load_config(
         src = str(path)
         data = read_yaml_mapping(Path(path))
     if overrides:
-        data = _merge(data, _nest(overrides))
+        data = _merge(_default_sections(cls, data, overrides), _nest(overrides))
     try:
         return TypeAdapter(cls).validate_python(data)
     except ValidationError as exc:

@@ -22,9 +22,13 @@ import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from app.errors import UserError
+from pydantic import AfterValidator, ConfigDict, Field, StringConstraints, TypeAdapter
+from pydantic import ValidationError as _ValidationError
+
+from app.errors import ConfigError, UserError
+from app.ids import RECORD_NAME_PATTERN, is_record_name
 
 __all__ = [
     "DONE_STATUSES",
@@ -53,6 +57,30 @@ PENDING = "pending"
 #: a run with one of these statuses is not done again (resume continues after it)
 DONE_STATUSES = frozenset({COMPLETE, INVALID, SKIPPED})
 ATTEMPT_STATUSES = frozenset({RUNNING, COMPLETE, INVALID, INCOMPLETE, REPEATED})
+
+
+#: what every manifest class accepts: the keys this version writes, nothing else (a key
+#: that is not ours means another program or a person edited the file)
+_PYDANTIC = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+def _record_name(value: str) -> str:
+    # a record name is opened, recovered and deleted by resume: it must stay in the folder
+    if not is_record_name(value):
+        raise ValueError(
+            f"expected a .h5 file name inside the session folder ({RECORD_NAME_PATTERN}, "
+            f"no '/' or '..'), got {value!r}"
+        )
+    return value
+
+
+RecordName = Annotated[str, AfterValidator(_record_name)]
+AttemptStatus = Literal["running", "complete", "invalid", "incomplete", "repeated"]
+RunStatus = Literal["running", "complete", "invalid", "incomplete", "skipped", "pending"]
+Seed = Annotated[int, Field(ge=0, le=2**63 - 1)]
+Positive = Annotated[int, Field(ge=1, le=1_000_000)]
+Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+Finite = Annotated[float, Field(ge=-1e9, le=1e9)]
 
 
 def now_utc() -> str:
@@ -88,15 +116,17 @@ class Attempt:
         Why incomplete or invalid, how it was recovered ...
     """
 
-    file: str
-    status: str
-    run_in_s: float
-    seed: int
+    __pydantic_config__ = _PYDANTIC
+
+    file: RecordName
+    status: AttemptStatus
+    run_in_s: Finite
+    seed: Seed
     started_utc: str
     ended_utc: str = ""
-    rmse_deg: float | None = None
-    rmse_ss_deg: float | None = None
-    n_faults: int = 0
+    rmse_deg: Finite | None = None
+    rmse_ss_deg: Finite | None = None
+    n_faults: Annotated[int, Field(ge=0)] = 0
     note: str = ""
 
     def __post_init__(self) -> None:
@@ -143,17 +173,19 @@ class RunEntry:
     attempts : list of Attempt
     """
 
-    order: int
-    index: int
-    display: str
+    __pydantic_config__ = _PYDANTIC
+
+    order: Positive
+    index: Positive
+    display: Name
     case: str
-    G: float
-    realization: int
-    run_in_s: float
-    seed: int
+    G: Finite
+    realization: Positive
+    run_in_s: Finite
+    seed: Seed
     skipped: bool = False
     attempts: list[Attempt] = field(default_factory=list)
-    status: str = PENDING
+    status: RunStatus = PENDING
 
     def refresh(self) -> None:
         """Derive ``status`` from ``skipped`` and the attempts (kept in the file for people)."""
@@ -188,11 +220,13 @@ class RunEntry:
 class TrainingEntry:
     """One training run (training realization, record marked ``training = true``)."""
 
-    number: int
-    display: str
+    __pydantic_config__ = _PYDANTIC
+
+    number: Positive
+    display: Name
     case: str
-    G: float
-    realization: int
+    G: Finite
+    realization: Positive
     attempt: Attempt
 
 
@@ -224,16 +258,18 @@ class Manifest:
         Recovered files, refusals overridden ... one line each, with a time.
     """
 
+    __pydantic_config__ = _PYDANTIC
+
     session_id: str
-    participant: int
+    participant: Positive
     experiment_dir: str
     experiment_name: str
     file_hashes: dict[str, str]
     table_hash: str
     config_hash: str
     config_overrides: list[str]
-    seed: int
-    display_order: list[str]
+    seed: Seed
+    display_order: list[Name]
     software_version: str
     created_utc: str
     updated_utc: str
@@ -267,19 +303,22 @@ class Manifest:
                 f"{source}: not a trackexp session manifest (format {data.get('format')!r}, expected {FORMAT!r})"
             )
         try:
-            body = dict(data)
-            body.pop("format")
-            runs = [
-                RunEntry(**{**r, "attempts": [Attempt(**a) for a in r.get("attempts", [])]})
-                for r in body.pop("runs", [])
-            ]
-            training = [
-                TrainingEntry(**{**t, "attempt": Attempt(**t["attempt"])})
-                for t in body.pop("training", [])
-            ]
-            return cls(**body, runs=runs, training=training)
-        except (TypeError, KeyError) as exc:
-            raise UserError(f"{source}: malformed session manifest ({exc})") from None
+            manifest = _MANIFEST.validate_python(data)
+        except _ValidationError as exc:
+            first = exc.errors()[0]
+            key = ".".join(str(p) for p in first["loc"])
+            msg = str(first["msg"]).removeprefix("Value error, ")
+            msg = msg[:1].lower() + msg[1:]
+            got = first.get("input")
+            if first["type"] not in ("missing", "value_error") and not isinstance(got, dict | list):
+                msg += f" (got {got!r})"
+            more = exc.error_count() - 1
+            if more:
+                msg += f" (and {more} more error{'s' if more > 1 else ''})"
+            raise ConfigError(source, key, f"malformed session manifest: {msg}") from None
+        for run in manifest.runs:
+            run.refresh()
+        return manifest
 
 
 def _plain(value: Any) -> Any:
@@ -291,6 +330,9 @@ def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     return value
+
+
+_MANIFEST = TypeAdapter(Manifest)
 
 
 def manifest_path(folder: Path) -> Path:
