@@ -256,10 +256,9 @@ def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
         return key, "a mapping (key: value lines)"
     if kind == "finite_number":
         return key, f"a finite number, got {got!r}"
-    if (
-        kind.startswith(("float", "int"))
-        and "parsing" in kind
-        or kind in ("float_type", "int_type")
+    if (kind.startswith(("float", "int")) and "parsing" in kind) or kind in (
+        "float_type",
+        "int_type",
     ):
         what = "an integer raw value" if loc[-1].endswith("values") else "a number"
         return key, f"{what}, got {got!r}"

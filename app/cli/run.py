@@ -59,13 +59,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli.common import open_presenter
+    from app.cli.common import check_seed, open_presenter
     from app.errors import UserError
+    from app.ids import check_participant_id
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
-
-    from app.cli.common import check_seed
-    from app.ids import check_participant_id
 
     if args.participant:
         check_participant_id(args.participant)

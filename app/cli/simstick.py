@@ -116,13 +116,12 @@ def _pilot_source(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.cli.common import check_finite, check_seed
     from hardware.bus import open_bus
     from hardware.device import DeviceError
     from hardware.profiles import load_profile
     from hardware.scripted import Presses, Script, parse_waveform
     from hardware.sender import StickSender
-
-    from app.cli.common import check_finite, check_seed
 
     if not 0 < args.rate <= 10_000:
         raise UserError(f"--rate {args.rate:g}: expected a rate from 0 to 10000 Hz (not 0)")

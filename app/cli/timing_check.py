@@ -42,13 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from app.cli.common import open_presenter
-    from app.errors import UserError
+    from app.cli.common import check_finite, open_presenter
     from app.record.hdf5 import read_record
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
-
-    from app.cli.common import check_finite
 
     # the measurement window is at most an hour (experiment.measurement_s)
     check_finite(args.seconds, "--seconds", _RUN_IN_S + 1, 3600 + _RUN_IN_S, " s")
