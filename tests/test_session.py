@@ -23,7 +23,7 @@ from app.session import manifest as mf
 from app.session.progress import ProgressInfo, format_duration, format_progress, remaining_s
 from app.session.runner import (
     attempt_seed,
-    experiment_overrides,
+    experiment_values,
     open_session,
     run_session,
     run_stem,
@@ -82,8 +82,8 @@ def _tiny_experiment(folder: Path, measurement_s: float = 3.0, M_s: float = 2.0)
 
 
 def _configs(experiment_dir: Path, sets: list[str]) -> tuple[ExperimentConfig, LabConfig]:
-    exp_over = {}
-    for item in experiment_overrides(load_experiment(experiment_dir).definition) + sets:
+    exp_over = experiment_values(load_experiment(experiment_dir).definition)
+    for item in sets:
         key, value = parse_override(item)
         exp_over[key.removeprefix("experiment.")] = value
     exp = load_config(ExperimentConfig, None, exp_over)

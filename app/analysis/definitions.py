@@ -11,19 +11,20 @@ it changes and passes it as ``trackexp analyze --definitions FILE``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from app.config.loader import read_yaml_mapping
-from app.errors import ConfigError
+from pydantic import ConfigDict, Field, Strict, model_validator
+from pydantic.dataclasses import dataclass
+
+from app.config.loader import load_config, validate_mapping
 
 __all__ = [
     "COMBINED_RULES",
     "DE_FIRST",
     "DE_METHODS",
+    "MAX_SWEEP_STEPS",
     "Definitions",
     "definitions_from_mapping",
     "load_definitions",
@@ -40,7 +41,18 @@ DE_FIRST = ("nan", "pair")
 COMBINED_RULES = ("earlier", "later")
 
 
-@dataclass(frozen=True)
+#: a threshold sweep has at most this many steps (why: each step re-scores every run)
+MAX_SWEEP_STEPS = 100_000
+
+#: no .inf / .nan anywhere; Strict(): no "3.5" strings for numbers, no 1 for true
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+#: seconds on the measurement clock; a run lasts about a minute
+_Seconds = Annotated[float, Strict(), Field(ge=-3600, le=3600)]
+_Multiple = Annotated[float, Strict(), Field(gt=0, le=1000)]
+_Flag = Annotated[bool, Strict()]
+
+
+@dataclass(frozen=True, config=_STRICT)
 class Definitions:
     """Definitions of the detection analysis.
 
@@ -74,76 +86,40 @@ class Definitions:
         Threshold sweep: n from ``sweep_n_min`` to ``sweep_n_max`` (inclusive) in steps.
     """
 
-    steady_start_s: float = 0.0
-    steady_end_s: float = 30.0
-    n_sigma_e: float = 3.3
-    n_sigma_de: float = 3.7
-    roi_start_fraction: float = 0.5
-    scan_start_s: float = 0.0
-    de_method: str = "backward"
-    de_first: str = "nan"
-    sigma_ddof: int = 0
-    table8_corrections: bool = True
-    combined_rule: str = "earlier"
-    drop_repeated_runs: bool = True
-    sweep_n_min: float = 2.0
-    sweep_n_max: float = 8.0
-    sweep_n_step: float = 0.1
+    steady_start_s: _Seconds = 0.0
+    steady_end_s: _Seconds = 30.0
+    n_sigma_e: _Multiple = 3.3
+    n_sigma_de: _Multiple = 3.7
+    roi_start_fraction: Annotated[float, Strict(), Field(gt=0, lt=1)] = 0.5
+    scan_start_s: _Seconds = 0.0
+    de_method: Literal["backward", "central"] = "backward"
+    de_first: Literal["nan", "pair"] = "nan"
+    sigma_ddof: Annotated[int, Strict(), Field(ge=0, le=1)] = 0
+    table8_corrections: _Flag = True
+    combined_rule: Literal["earlier", "later"] = "earlier"
+    drop_repeated_runs: _Flag = True
+    sweep_n_min: _Multiple = 2.0
+    sweep_n_max: _Multiple = 8.0
+    sweep_n_step: _Multiple = 0.1
 
-    def __post_init__(self) -> None:
-        problem = _problem(self)
-        if problem is not None:
-            key, expected = problem
-            raise ValueError(f"{key}: {expected}")
+    @model_validator(mode="after")
+    def _order(self) -> Definitions:
+        # "@key: ..." names the field the message belongs to (see app.config.loader)
+        if self.steady_end_s <= self.steady_start_s:
+            raise ValueError(f"@steady_end_s: greater than steady_start_s ({self.steady_start_s})")
+        if self.sweep_n_max < self.sweep_n_min:
+            raise ValueError(f"@sweep_n_max: at least sweep_n_min ({self.sweep_n_min})")
+        steps = (self.sweep_n_max - self.sweep_n_min) / self.sweep_n_step
+        if steps > MAX_SWEEP_STEPS:
+            raise ValueError(
+                f"@sweep_n_step: at most {MAX_SWEEP_STEPS} sweep steps from sweep_n_min to "
+                f"sweep_n_max, got {steps:.3g}; expected a larger step or a shorter range"
+            )
+        return self
 
     def as_dict(self) -> dict[str, Any]:
         """The definitions as a plain mapping (for the report)."""
         return dataclasses.asdict(self)
-
-
-def _problem(d: Definitions) -> tuple[str, str] | None:
-    """The first invalid value as (key, what was expected), or None."""
-    for name in ("steady_start_s", "steady_end_s", "scan_start_s"):
-        if not math.isfinite(getattr(d, name)):
-            return name, "a finite number of seconds"
-    if d.steady_end_s <= d.steady_start_s:
-        return "steady_end_s", f"greater than steady_start_s ({d.steady_start_s})"
-    for name in ("n_sigma_e", "n_sigma_de", "sweep_n_min", "sweep_n_max", "sweep_n_step"):
-        value = getattr(d, name)
-        if not (math.isfinite(value) and value > 0):
-            return name, "a positive number"
-    if not 0.0 < d.roi_start_fraction < 1.0:
-        return "roi_start_fraction", "a fraction strictly between 0 and 1"
-    if d.sweep_n_max < d.sweep_n_min:
-        return "sweep_n_max", f"at least sweep_n_min ({d.sweep_n_min})"
-    if d.de_method not in DE_METHODS:
-        return "de_method", f"one of {', '.join(DE_METHODS)}"
-    if d.de_first not in DE_FIRST:
-        return "de_first", f"one of {', '.join(DE_FIRST)}"
-    if d.combined_rule not in COMBINED_RULES:
-        return "combined_rule", f"one of {', '.join(COMBINED_RULES)}"
-    if d.sigma_ddof not in (0, 1):
-        return "sigma_ddof", "0 or 1"
-    return None
-
-
-def _coerce(source: str, key: str, value: Any, default: Any) -> Any:
-    """Check one YAML value against the type of its default."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(source, key, f"true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(source, key, f"an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(source, key, f"a number, got {value!r}")
-        return float(value)
-    if not isinstance(value, str):
-        raise ConfigError(source, key, f"a string, got {value!r}")
-    return value
 
 
 def definitions_from_mapping(mapping: Mapping[str, Any], source: str = "<mapping>") -> Definitions:
@@ -161,21 +137,7 @@ def definitions_from_mapping(mapping: Mapping[str, Any], source: str = "<mapping
     ConfigError
         Unknown key, wrong type or value out of range; names the source and the key.
     """
-    defaults = Definitions()
-    known = {f.name for f in dataclasses.fields(Definitions)}
-    values: dict[str, Any] = {}
-    for key, value in mapping.items():
-        if key not in known:
-            raise ConfigError(
-                source, str(key), f"unknown key; known keys are {', '.join(sorted(known))}"
-            )
-        values[key] = _coerce(source, key, value, getattr(defaults, key))
-    try:
-        candidate = Definitions(**{**defaults.as_dict(), **values})
-    except ValueError as exc:
-        key, _, expected = str(exc).partition(": ")
-        raise ConfigError(source, key, expected) from None
-    return candidate
+    return validate_mapping(Definitions, dict(mapping), source)
 
 
 def load_definitions(path: str | Path | None) -> Definitions:
@@ -193,13 +155,10 @@ def load_definitions(path: str | Path | None) -> Definitions:
     Raises
     ------
     ConfigError
-        Missing or unreadable file, malformed YAML, not a mapping, unknown key, wrong type
-        or out-of-range value; the message names the file and the key.
+        Missing or unreadable file, not UTF-8, malformed YAML, a key given twice, not a
+        mapping, unknown key, wrong type or out-of-range value; the message names the file
+        and the key.
     """
     if path is None:
         return Definitions()
-    source = str(path)
-    data = read_yaml_mapping(Path(path), "a YAML definitions file")
-    if not data:
-        return Definitions()
-    return definitions_from_mapping(data, source)
+    return load_config(Definitions, path)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -108,9 +108,15 @@ def add_screen_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def load_configs(args: argparse.Namespace) -> tuple[ExperimentConfig, LabConfig]:
-    """Experiment and lab configuration from files plus flags (flags win)."""
-    exp_over: dict[str, Any] = {}
+def load_configs(
+    args: argparse.Namespace, experiment_layer: Mapping[str, Any] | None = None
+) -> tuple[ExperimentConfig, LabConfig]:
+    """Experiment and lab configuration from files plus flags (flags win).
+
+    ``experiment_layer`` (dotted keys to values, e.g. what a run-table folder defines) lies
+    over ``--config`` and under ``--set``.
+    """
+    exp_over: dict[str, Any] = dict(experiment_layer or {})
     lab_over: dict[str, Any] = {}
     for item in getattr(args, "set", []) or []:
         key, value = parse_override(item)

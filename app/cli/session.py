@@ -72,10 +72,11 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
     ``--set`` of the command line still win (why: tests and pilots shorten the runs).
     """
     from app.cli.common import load_configs
-    from app.errors import UserError
+    from app.config.loader import parse_override
+    from app.errors import ConfigError, UserError
     from app.session.manifest import manifest_path, read_manifest
-    from app.session.runner import experiment_overrides, session_folder
-    from app.session.runtable import default_experiment_dir, load_experiment
+    from app.session.runner import experiment_values, session_folder
+    from app.session.runtable import DEFINITION_FILE, default_experiment_dir, load_experiment
 
     if args.participant < 1:
         raise UserError(f"--participant {args.participant}: expected a number >= 1")
@@ -95,9 +96,21 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
             f"participants {', '.join(map(str, experiment.participants))}"
         )
     user_sets = list(args.set or [])
-    args.set = experiment_overrides(experiment.definition) + user_sets
-    exp, lab = load_configs(args)
-    args.set = user_sets
+    layer = experiment_values(experiment.definition)
+    try:
+        exp, lab = load_configs(args, experiment_layer=layer)
+    except ConfigError as exc:
+        flags = {parse_override(item)[0] for item in user_sets}
+        if (
+            exc.source == "command line"
+            and exc.key in layer
+            and f"experiment.{exc.key}" not in flags
+        ):
+            # the value came from the run-table folder, not from a flag: name its file
+            raise ConfigError(
+                str(experiment.directory / DEFINITION_FILE), exc.key, exc.expected
+            ) from None
+        raise
     return experiment, exp, lab, user_sets
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,7 +23,14 @@ from hardware.yamlio import YamlFileError, load_yaml_text, read_yaml_file
 
 T = TypeVar("T")
 
-__all__ = ["dump_yaml", "load_config", "parse_override", "read_yaml_mapping", "to_plain"]
+__all__ = [
+    "dump_yaml",
+    "load_config",
+    "parse_override",
+    "read_yaml_mapping",
+    "to_plain",
+    "validate_mapping",
+]
 
 
 def read_yaml_mapping(path: Path, what: str = "a YAML configuration file") -> dict[str, Any]:
@@ -115,6 +123,10 @@ def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
     msg = error["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
+    if kind == "value_error" and msg.startswith("@"):
+        # a model validator's message that belongs to one field: "@field: expected"
+        field, _, msg = msg[1:].partition(": ")
+        loc = f"{loc}.{field}" if loc else field
     if "input" in error and kind not in ("missing", "value_error"):
         got = error["input"]
         if not isinstance(got, (dict, list)):
@@ -154,7 +166,7 @@ def load_config(
     if overrides:
         data = _merge(_default_sections(cls, data, overrides), _nest(overrides))
     try:
-        return TypeAdapter(cls).validate_python(data)
+        return _adapter(cls).validate_python(data)
     except ValidationError as exc:
         first = exc.errors()[0]
         key, expected = _describe(first)
@@ -163,10 +175,36 @@ def load_config(
             k == key or k.startswith(top + ".") or k == top for k in overrides
         )
         where = "command line" if from_flags and path is None else src
-        more = exc.error_count() - 1
-        if more:
-            expected += f" (and {more} more error{'s' if more > 1 else ''})"
-        raise ConfigError(where, key, expected) from None
+        raise ConfigError(where, key, expected + _more(exc)) from None
+
+
+@functools.cache
+def _adapter(cls: type[T]) -> TypeAdapter[T]:
+    return TypeAdapter(cls)
+
+
+def _more(exc: ValidationError) -> str:
+    more = exc.error_count() - 1
+    return f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+
+
+def validate_mapping(cls: type[T], data: Mapping[str, Any], source: str) -> T:
+    """Validate a mapping (parsed YAML, JSON) into the pydantic dataclass ``cls``.
+
+    The one validation mechanism of configuration-like data: the experiment, the lab file,
+    the analysis definitions and the run-table definition all go through pydantic and fail
+    as "source: key: expected".
+
+    Raises
+    ------
+    ConfigError
+        The first problem, naming ``source``, the dotted key and what was expected.
+    """
+    try:
+        return _adapter(cls).validate_python(dict(data))
+    except ValidationError as exc:
+        key, expected = _describe(exc.errors()[0])
+        raise ConfigError(source, key, expected + _more(exc)) from None
 
 
 def to_plain(value: Any) -> Any:

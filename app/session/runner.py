@@ -50,7 +50,7 @@ __all__ = [
     "attempt_seed",
     "auto_decide",
     "config_hash",
-    "experiment_overrides",
+    "experiment_values",
     "open_session",
     "reconcile",
     "run_session",
@@ -112,11 +112,13 @@ def session_folder(out: Path, participant: int) -> Path:
 # --------------------------------------------------------------------------- configuration
 
 
-def experiment_overrides(definition: ExperimentDefinition) -> list[str]:
-    """``--set`` items that make the run configuration what the run-table folder defines.
+def experiment_values(definition: ExperimentDefinition) -> dict[str, Any]:
+    """The configuration values a run-table folder defines, as dotted keys (a layer of values).
 
     The run-table folder says which conditions exist (Table 7); the configuration runs one
-    DYN1 -> DYN2 pair and one sigmoid centre, so every case must agree on them.
+    DYN1 -> DYN2 pair and one sigmoid centre, so every case must agree on them. The values
+    go into the configuration as they are (floats, lists), not as ``--set`` text that is
+    rendered and parsed back.
 
     Raises
     ------
@@ -136,22 +138,24 @@ def experiment_overrides(definition: ExperimentDefinition) -> list[str]:
             f"initial {sorted(start)}, final {sorted(final)}, M {sorted(centres)}"
         )
     kc1, wb1 = next(iter(start))
-    items = [
-        f"experiment.dyn1.Kc={kc1}",
-        f"experiment.dyn1.wb={wb1}",
-        f"experiment.measurement_s={definition.measurement_s}",
-        f"experiment.run_in_choices_s={list(definition.run_in_choices_s)}",
-        f"experiment.forcing.training_realization={definition.training_realization}",
-    ]
+    values: dict[str, Any] = {
+        "dyn1.Kc": kc1,
+        "dyn1.wb": wb1,
+        "measurement_s": definition.measurement_s,
+        "run_in_choices_s": list(definition.run_in_choices_s),
+        "forcing.training_realization": definition.training_realization,
+    }
     if trans:
         kc2, wb2 = next(iter(final))
-        items += [
-            f"experiment.dyn2.Kc={kc2}",
-            f"experiment.dyn2.wb={wb2}",
-            f"experiment.M_s={next(iter(centres))}",
-            f"experiment.G_values={sorted({c.G for c in trans})}",
-        ]
-    return items
+        values.update(
+            {
+                "dyn2.Kc": kc2,
+                "dyn2.wb": wb2,
+                "M_s": next(iter(centres)),
+                "G_values": sorted({c.G for c in trans}),
+            }
+        )
+    return values
 
 
 # --------------------------------------------------------------------------- create / resume
