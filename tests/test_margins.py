@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import control as ct
 import numpy as np
@@ -98,7 +99,7 @@ def test_roi_for_the_default_transition() -> None:
     start, end = tr.roi
     assert end == 41.0
     assert tr.phi_m[round(start * 100) - 1] > 15.0 >= tr.phi_m[round(start * 100)]
-    assert 35.0 < start < 36.0
+    assert 37.5 < start < 38.5
 
 
 def test_simulation_roi_known_answers() -> None:
@@ -115,6 +116,10 @@ def test_pilot_params_over_time() -> None:
     Kp, tau_L, tau_e = pilot_params_over_time(t, P1, P2, 0.5, 41.0)
     np.testing.assert_allclose(Kp, [P1.Kp, (P1.Kp + P2.Kp) / 2, P2.Kp], rtol=1e-12)
     np.testing.assert_allclose(tau_e, [0.183, 0.253, 0.323], rtol=1e-12)
+    # Appendix A: K_e = K_p tau_L is its own sigmoid, so the lead at the centre is
+    # (K_e1 + K_e2) / (K_p1 + K_p2), not (tau_L1 + tau_L2) / 2.
+    lead = (P1.Kp * P1.tau_L + P2.Kp * P2.tau_L) / (P1.Kp + P2.Kp)
+    np.testing.assert_allclose(tau_L, [P1.tau_L, lead, P2.tau_L], rtol=1e-12)
     Kp, tau_L, _ = pilot_params_over_time(t, P1, P2, 0.5, 41.0, transition=False)
     np.testing.assert_array_equal(tau_L, np.full(3, P1.tau_L))
 
@@ -151,7 +156,7 @@ def test_cli_prints_margins_roi_and_writes_the_plot(tmp_path, capsys) -> None:
     text = capsys.readouterr().out
     assert "DYN1: Kc=15 wb=20" in text and "w_c=3.1700 rad/s  phi_m=39.55 deg" in text
     assert "DYN2: Kc=2 wb=0.2" in text and "w_c=2.8000 rad/s  phi_m=23.03 deg" in text
-    assert "ROI: 35.28 s to 41.00 s" in text
+    assert "ROI: 37.82 s to 41.00 s" in text
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["margins", "--G", "0"]) == 0
     assert "no ROI" in capsys.readouterr().out
@@ -163,3 +168,58 @@ def test_cli_bad_values_exit_2(capsys) -> None:
     assert main(["margins", "--kp-mult", "-1"]) == 2
     assert "--kp-mult must be a positive number" in capsys.readouterr().err
     assert main(["margins", "--t-start", "10", "--t-end", "5"]) == 2
+
+
+def _independent_frozen_margins(t: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """python-control on the frozen-time systems, each element's sigmoid written out here.
+
+    ``order`` is the Pade order of the delay: 2 is the seed's Eq. A.5 (its coefficients
+    ``tau^2 / 12`` and ``tau / 2`` on their own sigmoids), a high order stands in for the exact
+    delay ``e^{-s tau_e(t)}``.
+    """
+    Kc1, wb1 = DYN1_EXPERIMENT
+    Kc2, wb2 = DYN2_EXPERIMENT
+    wc = np.empty(t.size)
+    pm = np.empty(t.size)
+    for i, ti in enumerate(t):
+        sc = 1.0 / (1.0 + math.exp(-0.5 * (ti - 35.0)))
+        sp = 1.0 / (1.0 + math.exp(-0.5 * (ti - 41.0)))
+        Kc = Kc1 + (Kc2 - Kc1) * sc
+        wb = wb1 + (wb2 - wb1) * sc
+        Kp = P1.Kp + (P2.Kp - P1.Kp) * sp
+        Ke = P1.Kp * P1.tau_L + (P2.Kp * P2.tau_L - P1.Kp * P1.tau_L) * sp
+        tau = P1.tau_e + (P2.tau_e - P1.tau_e) * sp
+        if order == 2:
+            c2 = P1.tau_e**2 / 12 + (P2.tau_e**2 / 12 - P1.tau_e**2 / 12) * sp
+            delay = ct.tf([c2, -tau / 2, 1.0], [c2, tau / 2, 1.0])
+        else:
+            delay = ct.tf(*ct.pade(tau, order))
+        loop = (
+            ct.tf([Ke, Kp], [1.0])
+            * delay
+            * ct.tf([225.0], [1.0, 21.0, 225.0])
+            * ct.tf([Kc], [1.0, wb, 0.0])
+        )
+        _, pm[i], _, _, wc[i], _ = ct.stability_margins(loop)
+    return wc, pm
+
+
+@pytest.mark.parametrize(("delay", "order"), [("exact", 8), ("pade2", 2)])
+def test_cli_margins_g05_dm6_against_python_control(delay: str, order: int, capsys) -> None:
+    assert main(["margins", "--G", "0.5", "--dM", "6", "--delay", delay]) == 0
+    text = capsys.readouterr().out
+    m = re.search(r"minimum phi_m=(-?[\d.]+) deg at t=([\d.]+) s", text)
+    r = re.search(r"ROI: ([\d.]+) s to ([\d.]+) s", text)
+    assert m is not None and r is not None, text
+    # The CLI samples at 100 Hz from t = 0; so does the independent computation (the margin
+    # falls monotonically from DYN1 until its minimum, so 30..45 s holds both answers).
+    t = np.round(np.arange(3000, 4501) / 100.0, 2)
+    _, pm = _independent_frozen_margins(t, order)
+    i = int(np.argmin(pm))
+    assert float(m.group(1)) == pytest.approx(pm[i], abs=0.006)
+    assert float(m.group(2)) == pytest.approx(t[i], abs=0.015)
+    start = t[np.flatnonzero(pm <= 15.0)[0]]
+    assert float(r.group(1)) == pytest.approx(start, abs=0.005)
+    assert float(r.group(2)) == 41.0
+    # The seed's scheme: a positive minimum margin (the separate-tau_L scheme gave -160 deg).
+    assert 5.0 < pm[i] < 15.0

@@ -304,16 +304,32 @@ def test_adaptation_button_and_clipping() -> None:
     assert not pilot.button(40.99)
     assert pilot.button(41.0) and pilot.button(41.29)
     assert not pilot.button(41.3)
-    Kp, tau_L, tau_e, Kn = pilot.params(41.0)
+    Kp, Ke, tau_e, Kn = pilot.params(41.0)
     assert Kp == pytest.approx((p1.Kp + p2.Kp) / 2) and tau_e == pytest.approx(0.253)
-    assert tau_L == pytest.approx(2.525) and Kn == pytest.approx(0.25)
-    assert pilot.params(200.0) == pytest.approx((p2.Kp, p2.tau_L, p2.tau_e, 0.2))
+    # Appendix A: K_e = K_p tau_L on its own sigmoid, not K_p(t) tau_L(t)
+    assert Ke == pytest.approx((p1.Kp * 0.05 + p2.Kp * 5.0) / 2) and Kn == pytest.approx(0.25)
+    assert pilot.params(200.0) == pytest.approx((p2.Kp, p2.Kp * p2.tau_L, p2.tau_e, 0.2))
     dyn1 = SimulatedPilot(p1, p2, 0.3, 0.2, 0.5, 41.0, False, 0.01, 5)
     assert dyn1.press_time is None and not dyn1.button(41.1)
-    assert dyn1.params(100.0) == (p1.Kp, p1.tau_L, p1.tau_e, 0.3)
+    assert dyn1.params(100.0) == (p1.Kp, p1.Kp * p1.tau_L, p1.tau_e, 0.3)
     # A huge error saturates the stick at +/-15 deg.
     big = SimulatedPilot(p1, p1, 0.0, 0.0, 0.5, 41.0, False, 0.01, 5)
     out = [big.step(i * 0.01, 100.0) for i in range(100)]
     assert max(out) == 15.0 and big.u_linear > 15.0
     with pytest.raises(ValueError):
         SimulatedPilot(p1, PilotParams(1.0, 1.0, 0.2, w_nm=10.0), 0, 0, 1, 1, True, 0.01, 1)
+
+
+def test_time_domain_pilot_uses_the_appendix_a_elements() -> None:
+    from app.pilot.transition import pilot_elements
+
+    p1 = var_pilot(*DYN1_EXPERIMENT, *VAR_DYN1)
+    p2 = var_pilot(*DYN2_EXPERIMENT, *VAR_DYN2)
+    pilot = SimulatedPilot(p1, p2, 0.3, 0.2, 2.94, 39.0, True, 0.01, 5)
+    t = np.linspace(30.0, 45.0, 31)
+    el = pilot_elements(t, p1, p2, 2.94, 39.0, 0.3, 0.2)
+    got = np.array([pilot.params(float(ti)) for ti in t])
+    np.testing.assert_allclose(got[:, 0], el.Kp, rtol=1e-12)
+    np.testing.assert_allclose(got[:, 1], el.Ke, rtol=1e-12)
+    np.testing.assert_allclose(got[:, 2], el.tau_e, rtol=1e-12)
+    np.testing.assert_allclose(got[:, 3], el.Kn, rtol=1e-12)

@@ -2,7 +2,8 @@
 
 Crossover frequency and phase margin of ``H_p(t) H_CE(t)`` along a run, for the time-varying
 CE (its sigmoid: ``G``, ``M``) and a simulated pilot's delayed adaptation (``G_pilot``,
-``M_pilot = M + dM``), and the simulation's region of interest: from the first
+``M_pilot = M + dM``; every element of the pilot's state space on its own sigmoid, Appendix A),
+and the simulation's region of interest: from the first
 ``phi_m <= 15 deg`` to ``M_pilot``.
 """
 
@@ -14,6 +15,7 @@ import numpy as np
 
 from app.dynamics.sigmoid import sigmoid_weight
 from app.pilot.model import PilotParams, open_loop_margins
+from app.pilot.transition import PilotElements, frozen_margins, pilot_elements
 
 __all__ = [
     "MarginTrace",
@@ -63,10 +65,8 @@ def margins_over_time(
         Phase margin [deg] (the smallest if several crossings).
     """
     t = np.asarray(t, dtype=float)
-    args = [
-        np.broadcast_to(np.asarray(a, dtype=float), t.shape) for a in (Kc, wb, Kp, tau_L, tau_e)
-    ]
-    return open_loop_margins(*args, w_nm=w_nm, z_nm=z_nm, delay=delay, wrap=wrap)
+    a = [np.broadcast_to(np.asarray(v, dtype=float), t.shape) for v in (Kc, wb, Kp, tau_L, tau_e)]
+    return open_loop_margins(a[0], a[1], a[2], a[3], a[4], w_nm, z_nm, delay, wrap=wrap)
 
 
 def pilot_params_over_time(
@@ -77,14 +77,14 @@ def pilot_params_over_time(
     M_pilot: float,
     transition: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(Kp, tau_L, tau_e)`` along ``t`` on the pilot's sigmoid (constant ``p1`` if no transition)."""
-    t = np.asarray(t, dtype=float)
-    s = sigmoid_weight(t, G_pilot, M_pilot) if transition else np.zeros_like(t)
-    return (
-        p1.Kp + (p2.Kp - p1.Kp) * s,
-        p1.tau_L + (p2.tau_L - p1.tau_L) * s,
-        p1.tau_e + (p2.tau_e - p1.tau_e) * s,
-    )
+    """``(Kp, tau_L, tau_e)`` of the frozen-time pilot along ``t`` (Appendix A scheme).
+
+    ``K_p``, ``K_e = K_p tau_L`` and ``tau_e`` each follow the pilot's sigmoid
+    (:func:`app.pilot.transition.pilot_elements`); the returned lead is ``K_e / K_p``, which is
+    *not* the sigmoid of ``tau_L``. Constant ``p1`` if there is no transition.
+    """
+    el = pilot_elements(np.asarray(t, dtype=float), p1, p2, G_pilot if transition else 0.0, M_pilot)
+    return el.Kp, el.tau_L_effective, el.tau_e
 
 
 def simulation_roi(
@@ -126,11 +126,14 @@ class MarginTrace:
     Attributes
     ----------
     t, Kc, wb, Kp, tau_L, tau_e, w_c, phi_m : ndarray
-        Time [s], CE and pilot parameters, crossover [rad/s], phase margin [deg].
+        Time [s], CE and pilot parameters, crossover [rad/s], phase margin [deg]; ``tau_L`` is
+        the frozen-time lead ``K_e / K_p`` of the Appendix A pilot.
     M_pilot : float
         Centre of the pilot's sigmoid [s].
     roi : tuple of float or None
         Simulation ROI (``simulation_roi``).
+    elements : PilotElements
+        The pilot's Appendix A elements at ``t`` (``K_e``, the Pade coefficients, ...).
     """
 
     t: np.ndarray
@@ -143,6 +146,7 @@ class MarginTrace:
     phi_m: np.ndarray
     M_pilot: float
     roi: tuple[float, float] | None
+    elements: PilotElements
 
 
 def experiment_margins(
@@ -161,16 +165,16 @@ def experiment_margins(
 ) -> MarginTrace:
     """Margins over ``t`` for the CE sigmoid ``(G, M)`` and the pilot's ``(G_pilot, M + dM)``.
 
-    ``G == 0`` is a DYN1 run: neither the CE nor the pilot changes.
+    The pilot moves each state-space element on its own sigmoid (seed Appendix A, Eq. A.4;
+    :mod:`app.pilot.transition`). ``G == 0`` is a DYN1 run: neither the CE nor the pilot
+    changes.
     """
     t = np.asarray(t, dtype=float)
     s = sigmoid_weight(t, G, M)
     Kc = dyn1[0] + (dyn2[0] - dyn1[0]) * s
     wb = dyn1[1] + (dyn2[1] - dyn1[1]) * s
     M_pilot = M + dM
-    Kp, tau_L, tau_e = pilot_params_over_time(t, p1, p2, G_pilot, M_pilot, transition=G != 0.0)
-    w_c, phi_m = margins_over_time(
-        t, Kc, wb, Kp, tau_L, tau_e, w_nm=p1.w_nm, z_nm=p1.z_nm, delay=delay
-    )
+    el = pilot_elements(t, p1, p2, G_pilot if G != 0.0 else 0.0, M_pilot)
+    w_c, phi_m = frozen_margins(el, Kc, wb, delay)
     roi = simulation_roi(t, phi_m, M_pilot, limit_deg) if G != 0.0 else None
-    return MarginTrace(t, Kc, wb, Kp, tau_L, tau_e, w_c, phi_m, M_pilot, roi)
+    return MarginTrace(t, Kc, wb, el.Kp, el.tau_L_effective, el.tau_e, w_c, phi_m, M_pilot, roi, el)

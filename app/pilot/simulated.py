@@ -6,15 +6,16 @@ Per tick, with the error ``e(t)`` that the display shows:
    back with linear interpolation (the delay varies with the adaptation);
 2. the neuromuscular filter ``w_nm^2 / (s^2 + 2 z_nm w_nm s + w_nm^2)`` is time-invariant, so it
    is discretised exactly (ZOH) once, on the delayed error, with states ``(x, x')``;
-3. the lead ``K_p (tau_L s + 1)`` commutes with that filter and becomes the output combination
-   ``K_p(t) (x + tau_L(t) x')`` -- exact and cheap, with time-varying ``K_p`` and ``tau_L``;
+3. the lead ``K_e s + K_p`` commutes with that filter and becomes the output combination
+   ``K_p(t) x + K_e(t) x'`` -- exact and cheap (the C matrix of the seed's Eq. A.4);
 4. the remnant is unit-intensity white noise (variance ``1/dt`` per sample, drawn in blocks)
    through ``1 / (tau_n s + 1)^2`` discretised exactly (ZOH), times ``K_n(t)``, added to the
    output;
 5. the stick angle is clipped to the stick's deflection limit.
 
-``K_p``, ``tau_L``, ``tau_e`` and ``K_n`` follow the pilot's own sigmoid (rate ``G_pilot``,
-centre ``M_pilot = M + dM``); the simulated button is pressed at ``M_pilot``.
+``K_p``, ``K_e = K_p tau_L``, ``tau_e`` and ``K_n`` each follow the pilot's own sigmoid (rate
+``G_pilot``, centre ``M_pilot = M + dM``), as every state-space element does in the seed
+(Appendix A, :mod:`app.pilot.transition`); the simulated button is pressed at ``M_pilot``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from app.pilot.model import (
     remnant_gain,
     var_pilot,
 )
+from app.pilot.transition import blend, exact_delay_elements
 
 __all__ = ["SimulatedPilot", "make_simulated_pilot", "zoh_discretise"]
 
@@ -121,6 +123,8 @@ class SimulatedPilot:
         self.tau_n = float(tau_n)
         self.max_deflection_deg = float(max_deflection_deg)
         self.press_duration_s = float(press_duration_s)
+        self._el1 = exact_delay_elements(p1, self.Kn1)
+        self._el2 = exact_delay_elements(p2, self.Kn2)
 
         wn, z = p1.w_nm, p1.z_nm
         ad, bd = zoh_discretise(
@@ -157,18 +161,12 @@ class SimulatedPilot:
         self._noise_i = 0
 
     def params(self, t: float) -> tuple[float, float, float, float]:
-        """``(Kp, tau_L, tau_e, Kn)`` at time ``t`` on the pilot's sigmoid."""
-        p1 = self.p1
+        """``(Kp, Ke, tau_e, Kn)`` at time ``t``, each on the pilot's sigmoid (Appendix A)."""
         if not self.transition:
-            return p1.Kp, p1.tau_L, p1.tau_e, self.Kn1
+            return self._el1
         s = sigmoid_weight(t, self.G_pilot, self.M_pilot)
-        p2 = self.p2
-        return (
-            p1.Kp + (p2.Kp - p1.Kp) * s,
-            p1.tau_L + (p2.tau_L - p1.tau_L) * s,
-            p1.tau_e + (p2.tau_e - p1.tau_e) * s,
-            self.Kn1 + (self.Kn2 - self.Kn1) * s,
-        )
+        Kp, Ke, tau_e, Kn = blend(self._el1, self._el2, s)
+        return Kp, Ke, tau_e, Kn
 
     def step(self, t: float, e_deg: float) -> float:
         """One loop tick: take the error shown at time ``t``, return the stick angle [deg].
@@ -185,7 +183,7 @@ class SimulatedPilot:
         float
             Stick angle [deg], clipped to +/- ``max_deflection_deg``.
         """
-        Kp, tau_L, tau_e, Kn = self.params(t)
+        Kp, Ke, tau_e, Kn = self.params(t)
 
         hist = self._hist
         size = self._hist_len
@@ -208,7 +206,7 @@ class SimulatedPilot:
         self._noise_i += 1
 
         x, xd, r1, r2 = self._x, self._xd, self._r1, self._r2
-        u = Kp * (x + tau_L * xd) + Kn * r2
+        u = Kp * x + Ke * xd + Kn * r2
         self.u_linear = u
 
         a11, a12, a21, a22, b1, b2 = self._nms

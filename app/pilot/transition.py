@@ -35,7 +35,10 @@ from scipy.special import expit
 from app.pilot.model import DELAY_MODELS, PilotParams, open_loop_margins
 
 __all__ = [
+    "EXACT_ELEMENTS",
     "PilotElements",
+    "blend",
+    "exact_delay_elements",
     "frozen_margins",
     "pade2_coefficients",
     "pilot_elements",
@@ -87,6 +90,46 @@ def pade2_coefficients(
     tau = np.asarray(tau_e, dtype=float)
     c2 = tau * tau / 12.0
     return c2, -0.5 * tau, c2.copy(), 0.5 * tau
+
+
+#: The elements the exact-delay time-domain pilot moves on the sigmoid, in this order.
+EXACT_ELEMENTS: tuple[str, ...] = ("Kp", "Ke", "tau_e", "Kn")
+
+
+def exact_delay_elements(p: PilotParams, Kn: float) -> tuple[float, float, float, float]:
+    """``(K_p, K_e, tau_e, K_n)`` of one steady-state pilot (the endpoints of the sigmoids).
+
+    The per-tick pilot (:class:`app.pilot.simulated.SimulatedPilot`) blends these scalars
+    with :func:`blend` instead of building arrays every tick.
+
+    Parameters
+    ----------
+    p : PilotParams
+    Kn : float
+        Remnant gain [deg].
+
+    Returns
+    -------
+    tuple of float
+    """
+    return (p.Kp, p.Kp * p.tau_L, p.tau_e, float(Kn))
+
+
+def blend(v1: tuple[float, ...], v2: tuple[float, ...], w: float) -> tuple[float, ...]:
+    """Each element on its own sigmoid: ``v1 + (v2 - v1) w`` elementwise, scalar and cheap.
+
+    Parameters
+    ----------
+    v1, v2 : tuple of float
+        DYN1 and DYN2 element values (e.g. from :func:`exact_delay_elements`).
+    w : float
+        Sigmoid weight in [0, 1].
+
+    Returns
+    -------
+    tuple of float
+    """
+    return tuple(a + (b - a) * w for a, b in zip(v1, v2, strict=True))
 
 
 @dataclass(frozen=True)
