@@ -155,7 +155,10 @@ def test_analyze_writes_report_with_contract_and_exclusions(
         "1",
         100.0,
     )
-    assert float(summary[("compensatory", "all")]["combined_accuracy_pct"]) == 50.0
+    # combined rule "either": C1's e FP is a de/dt TN, so 3 of the 4 compensatory runs are
+    # right (C1 twice, C12S1); F2's FN stays wrong
+    assert float(summary[("compensatory", "all")]["combined_accuracy_pct"]) == 75.0
+    assert float(c1["combined_accuracy_pct"]) == 100.0 and c1["combined_FN/P"] == "0"
     assert summary[("pursuit", "P1")]["combined_TN"] == "1"
 
     lags = {(r["display"], r["G"], r["quantity"]): r for r in read_csv(out / "lags.csv")}

@@ -18,6 +18,9 @@ import pytest
 
 from app.analysis.definitions import Definitions, load_definitions
 from app.analysis.detection import (
+    FN_P,
+    combine_categories,
+    combined_model,
     derivative,
     detect_run,
     first_crossing,
@@ -118,7 +121,7 @@ def test_defaults_are_the_seeds() -> None:
     assert (D.steady_start_s, D.steady_end_s) == (0.0, 30.0)
     assert (D.n_sigma_e, D.n_sigma_de) == (3.3, 3.7)
     assert D.roi_start_fraction == 0.5 and D.de_method == "backward"
-    assert D.table8_corrections is True and D.combined_rule == "earlier"
+    assert D.table8_corrections is True and D.combined_rule == "either"
 
 
 # --- thresholds exactly at the boundary ------------------------------------------------
@@ -227,7 +230,12 @@ def test_dyn1_model_any_crossing_fp_none_tn(tmp_path: Path) -> None:
     assert [quiet[f"{m}_category"] for m in ("e", "de", "combined")] == ["TN"] * 3
     late = analyse(tmp_path, {44: 3.5}, None, G=0.0, case="C1")
     assert late["e_category"] == "FP" and late["de_category"] == "TN"
-    assert late["combined_category"] == "FP" and math.isnan(late["e_trigger_lag_s"])
+    # rule "either": de/dt is right, so the combined model is (the "earlier" rule says FP)
+    assert late["combined_category"] == "TN" and math.isnan(late["e_trigger_lag_s"])
+    old = analyse(
+        tmp_path, {44: 3.5}, None, dataclasses.replace(D, combined_rule="earlier"), G=0.0, case="C1"
+    )
+    assert old["combined_category"] == "FP" and old["combined_trigger_t"] == 44.0
 
 
 def test_dyn1_with_press_no_roi_and_categories(tmp_path: Path) -> None:
@@ -278,6 +286,100 @@ def test_combined_later_rule_needs_both(tmp_path: Path) -> None:
     assert row["combined_trigger_t"] == 38.0 and row["combined_category"] == "TP"
     only_e = analyse(tmp_path, {20: 3.5}, None, d, G=0.0)
     assert only_e["e_category"] == "FP" and only_e["combined_category"] == "TN"
+
+
+# Every pair of model categories a run can have (DYN1: FP/TN; DYN12: TP/FP/FN), by hand.
+HAND_MADE_PAIRS = [
+    ("TN", "TN", "TN"),
+    ("TN", "FP", "TN"),
+    ("FP", "TN", "TN"),
+    ("FP", "FP", "FP"),
+    ("TP", "TP", "TP"),
+    ("TP", "FP", "TP"),
+    ("FP", "TP", "TP"),
+    ("TP", "FN", "TP"),
+    ("FN", "TP", "TP"),
+    ("FP", "FN", FN_P),
+    ("FN", "FP", FN_P),
+    ("FN", "FN", "FN"),
+]
+
+
+@pytest.mark.parametrize(("cat_e", "cat_de", "expected"), HAND_MADE_PAIRS)
+def test_combine_categories_hand_made_pairs(cat_e: str, cat_de: str, expected: str) -> None:
+    assert combine_categories(cat_e, cat_de) == expected
+
+
+def test_combine_categories_rejects_unknown() -> None:
+    with pytest.raises(ValueError, match="category"):
+        combine_categories("TP", "FN/P")
+
+
+def test_combined_either_trigger_is_the_earliest_correct_one() -> None:
+    roi = (35.0, 40.0)
+    kw = {"G": 0.5, "t_roi_start": 35.0, "roi": roi}
+    # e wrong (FP at 20 s), de/dt right (TP at 37 s): the correct model's trigger, not 20 s
+    assert combined_model(20.0, 37.0, "FP", "TP", **kw) == (37.0, "TP")
+    # both right: the earlier
+    assert combined_model(38.0, 36.5, "TP", "TP", **kw) == (36.5, "TP")
+    # both wrong: FN/P at the earlier trigger
+    assert combined_model(20.0, math.nan, "FP", "FN", **kw) == (20.0, FN_P)
+    t, cat = combined_model(math.nan, math.nan, "FN", "FN", **kw)
+    assert math.isnan(t) and cat == "FN"
+    # DYN1: a TN has no trigger even when the other model fired
+    t, cat = combined_model(12.0, math.nan, "FP", "TN", G=0.0, t_roi_start=math.nan, roi=None)
+    assert math.isnan(t) and cat == "TN"
+    # the trigger-time rules still categorise the combined trigger like a single model
+    assert combined_model(20.0, 37.0, "FP", "TP", rule="earlier", **kw) == (20.0, "FP")
+    assert combined_model(36.0, 41.0, "TP", "FN", rule="later", **kw) == (41.0, "FN")
+
+
+def test_combined_either_rule_on_records(tmp_path: Path) -> None:
+    # DYN1: e fires (3.5 at 20 s), de/dt does not: the combined model is right (TN)
+    row = analyse(tmp_path, {20: 3.5}, None, G=0.0, case="C1")
+    assert (row["e_category"], row["de_category"], row["combined_category"]) == ("FP", "TN", "TN")
+    assert math.isnan(row["combined_trigger_t"])
+    # DYN1, both fire (4.0 on an odd second: |e| 4, |de/dt| 500): FP at that time
+    row = analyse(tmp_path, {21: 4.0}, None, G=0.0, case="C1")
+    assert (row["combined_category"], row["combined_trigger_t"]) == ("FP", 21.0)
+    # DYN12: de/dt false positive at 20 s (-3.0: |e| 3, |de/dt| 400), e TP at 36 s
+    row = analyse(tmp_path, {20: -3.0, 36: 3.5}, 39.0)
+    assert (row["e_category"], row["de_category"], row["combined_category"]) == ("TP", "FP", "TP")
+    assert row["combined_trigger_t"] == 36.0 and row["combined_trigger_lag_s"] == 1.0
+    # DYN12: e false positive, de/dt never: FN/P
+    row = analyse(tmp_path, {10: 3.5}, 39.0)
+    assert (row["e_category"], row["de_category"], row["combined_category"]) == ("FP", "FN", FN_P)
+
+
+def test_summary_combined_is_at_least_either_model() -> None:
+    from app.analysis.summary import table9
+
+    rng = np.random.default_rng(7)
+    rows = []
+    for i in range(400):
+        G = float(rng.choice([0.0, 0.5, 2.94]))
+        cats = ["FP", "TN"] if G == 0 else ["TP", "FP", "FN"]
+        ce, cd = (str(c) for c in rng.choice(cats, 2))
+        rows.append(
+            {
+                "included": True,
+                "display": "compensatory" if i % 2 else "pursuit",
+                "G": G,
+                "case": f"G{G:g}",
+                "participant": f"P{i % 12:02d}",
+                "subject_category": "TP",
+                "e_category": ce,
+                "de_category": cd,
+                "combined_category": combine_categories(ce, cd),
+            }
+        )
+    out = table9(rows)
+    assert any(r["combined_FN/P"] > 0 for r in out)
+    for r in out:
+        best = max(r["e_accuracy_pct"], r["de_accuracy_pct"])
+        assert r["combined_accuracy_pct"] >= best
+        total = sum(r[f"combined_{k}"] for k in ("TP", "TN", "FP", "FN", "FN/P"))
+        assert total == r["runs"]
 
 
 def test_roi_start_fraction_moves_reference() -> None:

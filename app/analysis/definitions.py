@@ -35,9 +35,11 @@ DE_METHODS = ("backward", "central")
 #: the first sample has no predecessor: ``nan`` leaves de[0] undefined (never triggers, left
 #: out of sigma), ``pair`` copies de[1], the difference of the first sample pair
 DE_FIRST = ("nan", "pair")
-#: ``earlier``: the combined model triggers at the earlier of the two first crossings (SPEC);
-#: ``later``: it triggers only once both signals have crossed, at the later crossing
-COMBINED_RULES = ("earlier", "later")
+#: ``either`` (SPEC section 6, corrected): a run is correct when the e or the de/dt model is
+#: correct; both wrong keep their shared false category, or ``FN/P``; the trigger is the
+#: earliest among the correct models. ``earlier``: the combined model triggers at the earlier
+#: of the two first crossings; ``later``: only once both have crossed, at the later crossing
+COMBINED_RULES = ("either", "earlier", "later")
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,7 @@ class Definitions:
     de_first: str = "nan"
     sigma_ddof: int = 0
     table8_corrections: bool = True
-    combined_rule: str = "earlier"
+    combined_rule: str = "either"
     drop_repeated_runs: bool = True
     sweep_n_min: float = 2.0
     sweep_n_max: float = 8.0

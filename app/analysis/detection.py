@@ -32,13 +32,17 @@ from app.analysis.definitions import Definitions
 
 __all__ = [
     "CATEGORIES",
+    "COMBINED_CATEGORIES",
     "FN",
+    "FN_P",
     "FP",
     "MODELS",
     "TN",
     "TP",
     "RunDetection",
+    "combine_categories",
     "combine_triggers",
+    "combined_model",
     "derivative",
     "detect_run",
     "first_crossing",
@@ -55,6 +59,10 @@ __all__ = [
 #: category codes as used by the vectorised functions; CATEGORIES[code] is the string
 TP, TN, FP, FN = 0, 1, 2, 3
 CATEGORIES = ("TP", "TN", "FP", "FN")
+#: the combined model's extra category (Appendix F's legend): one model FP, the other FN
+FN_P = "FN/P"
+COMBINED_CATEGORIES = (*CATEGORIES, FN_P)
+_CORRECT = ("TP", "TN")
 #: the three threshold models, in report order
 MODELS = ("e", "de", "combined")
 
@@ -243,10 +251,11 @@ def model_category(
 
 
 def combine_triggers(t_e: np.ndarray, t_de: np.ndarray, rule: str = "earlier") -> np.ndarray:
-    """Trigger time of the combined model.
+    """Trigger time of the combined model under a trigger-time rule.
 
     ``earlier``: the earlier of the two (NaN only if neither fired); ``later``: both must
-    have fired, at the later of the two.
+    have fired, at the later of the two. (The default rule, ``either``, combines categories
+    instead: :func:`combined_model`.)
     """
     a = np.asarray(t_e, dtype=float)
     b = np.asarray(t_de, dtype=float)
@@ -255,6 +264,79 @@ def combine_triggers(t_e: np.ndarray, t_de: np.ndarray, rule: str = "earlier") -
     if rule == "later":
         return np.maximum(a, b)  # NaN propagates: both must have fired
     raise ValueError(f"combined_rule: unknown {rule!r}")
+
+
+def combine_categories(cat_e: str, cat_de: str) -> str:
+    """Category of the combined model from those of the e and de/dt models (rule ``either``).
+
+    A run is correct when at least one model is correct (TP wins over TN, which cannot
+    both occur in one run); when both are wrong it keeps their shared false category, or
+    ``FN/P`` when one says FP and the other FN (the seed's Appendix F legend). By
+    construction, per case, the combined accuracy is at least that of either model.
+
+    Parameters
+    ----------
+    cat_e, cat_de : str
+        Categories of the two models, each one of ``CATEGORIES``.
+
+    Returns
+    -------
+    str
+        One of ``COMBINED_CATEGORIES``.
+    """
+    for c in (cat_e, cat_de):
+        if c not in CATEGORIES:
+            raise ValueError(f"model category must be one of {CATEGORIES}, got {c!r}")
+    if "TP" in (cat_e, cat_de):
+        return "TP"
+    if "TN" in (cat_e, cat_de):
+        return "TN"
+    if cat_e == cat_de:
+        return cat_e
+    return FN_P
+
+
+def combined_model(
+    t_e: float,
+    t_de: float,
+    cat_e: str,
+    cat_de: str,
+    *,
+    G: float,
+    t_roi_start: float,
+    roi: tuple[float, float] | None,
+    rule: str = "either",
+) -> tuple[float, str]:
+    """Trigger time and category of the combined model of one run.
+
+    Parameters
+    ----------
+    t_e, t_de : float
+        First crossings of the e and de/dt models (NaN: none).
+    cat_e, cat_de : str
+        Their categories.
+    G, t_roi_start, roi
+        As in :func:`model_categories` (used by the trigger-time rules).
+    rule : {"either", "earlier", "later"}
+        ``either`` (default, fits every row of the seed's Table 9): categories as in
+        :func:`combine_categories`; the trigger is the earliest one among the models that
+        were correct (NaN for a TN: the correct model did not fire), or, when both were
+        wrong, the earlier of the two. ``earlier`` / ``later``: a trigger-time rule
+        (:func:`combine_triggers`), categorised like a single model.
+
+    Returns
+    -------
+    tuple of (float, str)
+    """
+    if rule == "either":
+        cat = combine_categories(cat_e, cat_de)
+        if cat in _CORRECT:
+            times = [t for t, c in ((t_e, cat_e), (t_de, cat_de)) if c == cat]
+            finite = [t for t in times if math.isfinite(t)]
+            return (min(finite) if finite else math.nan), cat
+        return float(np.fmin(t_e, t_de)), cat
+    trig = float(combine_triggers(np.float64(t_e), np.float64(t_de), rule))
+    return trig, model_category(G, trig, t_roi_start, roi)
 
 
 @dataclass(frozen=True)
@@ -341,10 +423,19 @@ def detect_run(
         "e": first_crossing(t, e, d.n_sigma_e * s_e, d.scan_start_s),
         "de": first_crossing(t, de, d.n_sigma_de * s_de, d.scan_start_s),
     }
-    trig["combined"] = float(combine_triggers(trig["e"], trig["de"], d.combined_rule))
+    cats = {m: model_category(G, v, t_a, roi) for m, v in trig.items()}
+    trig["combined"], cats["combined"] = combined_model(
+        trig["e"],
+        trig["de"],
+        cats["e"],
+        cats["de"],
+        G=G,
+        t_roi_start=t_a,
+        roi=roi,
+        rule=d.combined_rule,
+    )
     transition = G > 0
     lags = {m: (v - t_a) if transition else math.nan for m, v in trig.items()}
-    cats = {m: model_category(G, v, t_a, roi) for m, v in trig.items()}
     if roi is not None:
         in_roi = (t >= roi[0]) & (t <= roi[1])
         var_e = _variance(e, in_roi, d.sigma_ddof)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from app.analysis.definitions import Definitions
-from app.analysis.detection import derivative
+from app.analysis.detection import CATEGORIES, derivative
 from app.analysis.runs import (
     RunAnalysis,
     analyse_records,
@@ -204,6 +204,19 @@ def _write_figures(
     return figs
 
 
+def _combined_text(rule: str) -> str:
+    """How the combined model was formed, for the method paragraph."""
+    if rule == "either":
+        return (
+            "and the combined model is correct when either of them is (both wrong: their "
+            "shared false category, or FN/P when one says FP and the other FN; trigger: the "
+            "earliest among the correct models)."
+        )
+    if rule == "later":
+        return "and the combined model triggers once both have crossed, at the later crossing."
+    return "and the combined model triggers at the earlier of the two crossings."
+
+
 def _f(value: Any, digits: int = 2) -> str:
     if value is None:
         return ""
@@ -238,14 +251,20 @@ def seed_inconsistencies() -> list[str]:
     diffs = ", ".join(f"{lag[g] - trig[g]:.2f}" for g in (0.5, 2.94, 5.88, 100.0))
     t5 = [35.0 - math.log(19.0) / g for g in (0.5, 100.0)]
     return [
-        "**Combined model vs. Table 9 (DYN1).** With the combined model triggering at the earlier "
-        "of the two crossings (Section II.D / SPEC), every DYN1 false positive of e or de/dt is a "
-        "false positive of the combined model, so its DYN1 accuracy cannot exceed the lower of "
-        f"the two. Table 9 gives C1: e {t9['C1'][1]:.2f} %, de/dt {t9['C1'][2]:.2f} %, combined "
-        f"{t9['C1'][3]:.2f} % (P1: {t9['P1'][1]:.2f}, {t9['P1'][2]:.2f}, {t9['P1'][3]:.2f} %). "
-        "The seed's combined rule must have been different (for example: trigger only once both "
-        "signals crossed); `combined_rule: later` selects that reading, the default stays the "
-        "SPEC's `earlier`.",
+        "**The combined model (Table 9, Appendix F).** In every row of Table 9 the combined "
+        "accuracy is at least that of e and of de/dt (C1: e "
+        f"{t9['C1'][1]:.2f} %, de/dt {t9['C1'][2]:.2f} %, combined {t9['C1'][3]:.2f} %; P12F1: "
+        f"{t9['P12F1'][1]:.2f} / {t9['P12F1'][2]:.2f} / {t9['P12F1'][3]:.2f} %), and Appendix "
+        "F's legend `FN/P` (the two models put a run in two different false categories) only "
+        "makes sense if categories, not trigger times, are combined. A trigger-time rule cannot "
+        "produce that: with `earlier` every DYN1 false positive of either model is one of the "
+        "combined model (C1 could not exceed 77.08 %), with `later` a late de/dt crossing turns "
+        "a TP of e into an FN. The rule that fits every row and the Section IV.C counts "
+        "(194 TP / 231 TN compensatory, 151 / 236 pursuit) is the default `combined_rule: "
+        "either`: a run is correct when at least one of the two models is correct; when both "
+        "are wrong it keeps their shared false category, or `FN/P`. Its trigger time is the "
+        "earliest among the correct models. `earlier` and `later` remain selectable for "
+        "comparison.",
         "**DYN12 average of the combined model.** Section IV.C says 88.33 % (compensatory) and "
         f"81.04 % (pursuit); the DYN12 rows of Table 9 average {_mean(comp12):.2f} % and "
         f"{_mean(purs12):.2f} %. The Conclusion's 88.54 % / 80.62 % equal the mean of the DYN1 "
@@ -308,7 +327,7 @@ def write_report(
         f"Per run, sigma of e and de/dt over {d.steady_start_s:g} <= t < {d.steady_end_s:g} s; "
         f"the e model triggers at the first |e| > {d.n_sigma_e:g} sigma_e, the de/dt model at "
         f"the first |de/dt| > {d.n_sigma_de:g} sigma_de (strictly greater, scanning from "
-        f"t = {d.scan_start_s:g} s), the combined model at the {d.combined_rule} of the two. "
+        f"t = {d.scan_start_s:g} s), {_combined_text(d.combined_rule)} "
         f"The ROI runs from {100 * d.roi_start_fraction:g} % of the transition "
         f"({'M' if d.roi_start_fraction == 0.5 else 'before/after M'}) to the button press"
         f"{', with the Table 8 corrections' if d.table8_corrections else ', without Table 8 corrections'}. "
@@ -361,7 +380,8 @@ def write_report(
     add("## Accuracy (the seed's Table 9 form)\n")
     add(
         "Accuracy = (TP + TN) / runs, in %, pooled over participants; counts are "
-        "TP/TN/FP/FN. Seed: the value of Table 9 for the case.\n"
+        "TP/TN/FP/FN (combined: also FN/P, one model FP and the other FN). Seed: the value of "
+        "Table 9 for the case.\n"
     )
     header = [
         "display",
@@ -374,14 +394,15 @@ def write_report(
         "de/dt",
         "TP/TN/FP/FN",
         "combined",
-        "TP/TN/FP/FN",
+        "TP/TN/FP/FN/FN-P",
         "seed (subj / e / de / comb)",
     ]
     body = []
     for r in summary:
 
         def cnt(a: str, r: dict[str, Any] = r) -> str:
-            return "/".join(str(r[f"{a}_{k}"]) for k in ("TP", "TN", "FP", "FN"))
+            keys = ("TP", "TN", "FP", "FN", "FN/P") if a == "combined" else CATEGORIES
+            return "/".join(str(r[f"{a}_{k}"]) for k in keys)
 
         seed = SEED_TABLE9.get(r["case"])
         body.append(

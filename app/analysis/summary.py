@@ -88,6 +88,8 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "runs",
     "participants",
     *(f"{a}_{c}" for a in _ACTORS for c in ("accuracy_pct", "TP", "TN", "FP", "FN")),
+    #: runs where one model said FP and the other FN (combined rule ``either``)
+    "combined_FN/P",
 )
 
 #: quantity -> (value column, category column that must be TP, or two for both)
@@ -111,7 +113,7 @@ def _display_key(display: str) -> tuple[int, str]:
 
 
 def _counts(rows: Sequence[dict[str, Any]], column: str) -> dict[str, int]:
-    out = {"TP": 0, "TN": 0, "FP": 0, "FN": 0}
+    out = {"TP": 0, "TN": 0, "FP": 0, "FN": 0, "FN/P": 0}
     for r in rows:
         if r[column] in out:
             out[r[column]] += 1
@@ -135,7 +137,8 @@ def _summary_row(
         total = sum(c.values())
         out[f"{actor}_accuracy_pct"] = 100.0 * (c["TP"] + c["TN"]) / total if total else math.nan
         for k, v in c.items():
-            out[f"{actor}_{k}"] = v
+            if k != "FN/P" or actor == "combined":
+                out[f"{actor}_{k}"] = v
     return out
 
 
