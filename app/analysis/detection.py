@@ -335,7 +335,7 @@ def combined_model(
             finite = [t for t in times if math.isfinite(t)]
             return (min(finite) if finite else math.nan), cat
         return float(np.fmin(t_e, t_de)), cat
-    trig = float(combine_triggers(np.float64(t_e), np.float64(t_de), rule))
+    trig = float(combine_triggers(np.asarray(t_e), np.asarray(t_de), rule))
     return trig, model_category(G, trig, t_roi_start, roi)
 
 

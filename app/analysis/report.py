@@ -404,7 +404,7 @@ def write_report(
             keys = ("TP", "TN", "FP", "FN", "FN/P") if a == "combined" else CATEGORIES
             return "/".join(str(r[f"{a}_{k}"]) for k in keys)
 
-        seed = SEED_TABLE9.get(r["case"])
+        seed9 = SEED_TABLE9.get(r["case"])
         body.append(
             [
                 r["display"],
@@ -418,7 +418,7 @@ def write_report(
                 cnt("de"),
                 _f(r["combined_accuracy_pct"]),
                 cnt("combined"),
-                " / ".join(f"{v:.2f}" for v in seed) if seed else "",
+                " / ".join(f"{v:.2f}" for v in seed9) if seed9 else "",
             ]
         )
     add(_table(header, body) + "\n")
