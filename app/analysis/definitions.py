@@ -36,9 +36,11 @@ DE_METHODS = ("backward", "central")
 #: the first sample has no predecessor: ``nan`` leaves de[0] undefined (never triggers, left
 #: out of sigma), ``pair`` copies de[1], the difference of the first sample pair
 DE_FIRST = ("nan", "pair")
-#: ``earlier``: the combined model triggers at the earlier of the two first crossings (SPEC);
-#: ``later``: it triggers only once both signals have crossed, at the later crossing
-COMBINED_RULES = ("earlier", "later")
+#: ``either`` (SPEC section 6, corrected): a run is correct when the e or the de/dt model is
+#: correct; both wrong keep their shared false category, or ``FN/P``; the trigger is the
+#: earliest among the correct models. ``earlier``: the combined model triggers at the earlier
+#: of the two first crossings; ``later``: only once both have crossed, at the later crossing
+COMBINED_RULES = ("either", "earlier", "later")
 
 
 #: a threshold sweep has at most this many steps (why: each step re-scores every run)
@@ -96,7 +98,7 @@ class Definitions:
     de_first: Literal["nan", "pair"] = "nan"
     sigma_ddof: Annotated[int, Strict(), Field(ge=0, le=1)] = 0
     table8_corrections: _Flag = True
-    combined_rule: Literal["earlier", "later"] = "earlier"
+    combined_rule: Literal["either", "earlier", "later"] = "either"
     drop_repeated_runs: _Flag = True
     sweep_n_min: _Multiple = 2.0
     sweep_n_max: _Multiple = 8.0
