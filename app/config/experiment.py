@@ -35,9 +35,11 @@ GainOrZero = Annotated[float, Field(ge=0, le=1e4)]
 class ForcingConfig:
     """Multisine forcing function (Table 2) and its realizations (Table 6)."""
 
-    n_t: tuple[Annotated[int, Field(gt=0, le=10_000)], ...] = Field(N_T, max_length=100)
+    n_t: Annotated[tuple[Annotated[int, Field(gt=0, le=10_000)], ...], Field(max_length=100)] = N_T
     #: amplitudes in rad (1 rad is 57 deg, far beyond the stick)
-    A_t_rad: tuple[Annotated[float, Field(gt=0, le=1.0)], ...] = Field(A_T_RAD, max_length=100)
+    A_t_rad: Annotated[tuple[Annotated[float, Field(gt=0, le=1.0)], ...], Field(max_length=100)] = (
+        A_T_RAD
+    )
     base_period_s: Seconds = BASE_PERIOD_S
     realizations: dict[
         Annotated[int, Field(ge=1, le=1000)],
@@ -109,12 +111,12 @@ class ExperimentConfig:
     dyn1: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(Kc=15.0, wb=20.0))
     dyn2: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(Kc=2.0, wb=0.2))
     #: transition rates of the DYN12 cases (Table 7); G = 0 is DYN1
-    G_values: tuple[Gain, ...] = Field((0.5, 2.94, 5.88, 100.0), max_length=100)
+    G_values: Annotated[tuple[Gain, ...], Field(max_length=100)] = (0.5, 2.94, 5.88, 100.0)
     #: centre of the sigmoid on the measurement clock
     M_s: SecondsOrZero = 35.0
-    run_in_choices_s: tuple[Annotated[float, Field(ge=0, le=600)], ...] = Field(
-        (5.0, 10.0, 15.0), min_length=1, max_length=100
-    )
+    run_in_choices_s: Annotated[
+        tuple[Annotated[float, Field(ge=0, le=600)], ...], Field(min_length=1, max_length=100)
+    ] = (5.0, 10.0, 15.0)
     #: at most an hour (why: the record and the forcing are built for the whole run)
     measurement_s: Seconds = 50.0
     #: DYN1 steady state used for sigma and the RMSE: 0 <= t < steady_state_s

@@ -95,7 +95,9 @@ class RealtimeConfig:
 
     sched_fifo: bool = False
     fifo_priority: Annotated[int, Field(ge=1, le=99)] = 50
-    cpu_affinity: tuple[Annotated[int, Field(ge=0, le=4095)], ...] = Field((), max_length=4096)
+    cpu_affinity: Annotated[
+        tuple[Annotated[int, Field(ge=0, le=4095)], ...], Field(max_length=4096)
+    ] = ()
     cpu_dma_latency: bool = False
     lock_memory: bool = False
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -178,7 +177,6 @@ def load_config(
         raise ConfigError(where, key, expected + _more(exc)) from None
 
 
-@functools.cache
 def _adapter(cls: type[T]) -> TypeAdapter[T]:
     return TypeAdapter(cls)
 

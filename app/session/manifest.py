@@ -22,7 +22,7 @@ import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import AfterValidator, ConfigDict, Field, StringConstraints, TypeAdapter
 from pydantic import ValidationError as _ValidationError
@@ -75,8 +75,17 @@ def _record_name(value: str) -> str:
 
 
 RecordName = Annotated[str, AfterValidator(_record_name)]
-AttemptStatus = Literal["running", "complete", "invalid", "incomplete", "repeated"]
-RunStatus = Literal["running", "complete", "invalid", "incomplete", "skipped", "pending"]
+
+
+def _one_of(allowed: frozenset[str]) -> AfterValidator:
+    def check(value: str) -> str:
+        if value not in allowed:
+            raise ValueError(f"expected one of {', '.join(sorted(allowed))}, got {value!r}")
+        return value
+
+    return AfterValidator(check)
+
+
 Seed = Annotated[int, Field(ge=0, le=2**63 - 1)]
 Positive = Annotated[int, Field(ge=1, le=1_000_000)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
@@ -119,7 +128,7 @@ class Attempt:
     __pydantic_config__ = _PYDANTIC
 
     file: RecordName
-    status: AttemptStatus
+    status: Annotated[str, _one_of(ATTEMPT_STATUSES)]
     run_in_s: Finite
     seed: Seed
     started_utc: str
@@ -185,7 +194,7 @@ class RunEntry:
     seed: Seed
     skipped: bool = False
     attempts: list[Attempt] = field(default_factory=list)
-    status: RunStatus = PENDING
+    status: Annotated[str, _one_of(ATTEMPT_STATUSES | {SKIPPED, PENDING})] = PENDING
 
     def refresh(self) -> None:
         """Derive ``status`` from ``skipped`` and the attempts (kept in the file for people)."""
