@@ -18,7 +18,16 @@ from collections import Counter, defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 from app.config.loader import read_yaml_mapping
 from app.errors import ConfigError
@@ -217,6 +226,181 @@ def longest_transition_run(runs: Sequence[RunSpec]) -> int:
 # --------------------------------------------------------------------------- definition
 
 
+# The file's schema as pydantic models (the one validation mechanism of the project's
+# configuration-like files); the frozen dataclasses above are what the rest of the code uses.
+_FILE = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+_Gain = Annotated[float, Field(gt=0, le=1e4)]
+_GainOrZero = Annotated[float, Field(ge=0, le=1e4)]
+_Seconds = Annotated[float, Field(ge=0, le=3600)]
+_Count = Annotated[int, Field(ge=1, le=1000)]
+_Text = Annotated[str, StringConstraints(min_length=1, max_length=500)]
+#: a display name becomes a file name (<display>.csv): plain characters only
+_Display = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class _CaseFile(BaseModel):
+    model_config = _FILE
+
+    display: str
+    case: _Text
+    condition: Literal["DYN1", "DYN12"]
+    K_c1: _Gain
+    w_b1: _GainOrZero
+    K_c2: _Gain | None
+    w_b2: _GainOrZero | None
+    G: _GainOrZero
+    T_tr_s: _Seconds | None
+    M_s: _Seconds | None
+    repetitions: _Count
+
+    @model_validator(mode="after")
+    def _condition(self) -> _CaseFile:
+        # "@key: ..." names the field a cross-field message belongs to
+        if (self.condition == "DYN1") != (self.G == 0):
+            raise ValueError("@G: expected G = 0 for DYN1 and G > 0 for DYN12")
+        for k in ("K_c2", "w_b2", "M_s", "T_tr_s"):
+            value = getattr(self, k)
+            if self.condition == "DYN1" and value is not None:
+                raise ValueError(f"@{k}: expected null for a DYN1 case")
+            if self.condition == "DYN12" and value is None and k != "T_tr_s":
+                raise ValueError(f"@{k}: expected a number for a DYN12 case, got None")
+        return self
+
+
+class _FirstDisplay(BaseModel):
+    model_config = _FILE
+
+    odd: str
+    even: str
+
+
+class _Realizations(BaseModel):
+    model_config = _FILE
+
+    measurement: Annotated[list[_Count], Field(min_length=1, max_length=1000)]
+    training: _Count
+
+
+class _Timing(BaseModel):
+    model_config = _FILE
+
+    run_in_choices_s: Annotated[
+        list[Annotated[float, Field(ge=0, le=600)]], Field(min_length=1, max_length=100)
+    ]
+    measurement_s: Annotated[float, Field(gt=0, le=3600)]
+
+
+class _DefinitionFile(BaseModel):
+    model_config = _FILE
+
+    format: str
+    name: _Text
+    source: str = ""
+    displays: Annotated[list[_Display], Field(min_length=1, max_length=100)]
+    first_display: _FirstDisplay
+    realizations: _Realizations
+    timing: _Timing
+    cases: Annotated[list[_CaseFile], Field(min_length=1, max_length=10_000)]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> _DefinitionFile:
+        if self.format != FORMAT:
+            raise ValueError(f"@format: expected {FORMAT!r}, got {self.format!r}")
+        displays = list(self.displays)
+        if len(set(displays)) != len(displays):
+            raise ValueError(f"@displays: expected distinct names, got {displays}")
+        for parity in ("odd", "even"):
+            value = getattr(self.first_display, parity)
+            if value not in displays:
+                raise ValueError(
+                    f"@first_display.{parity}: expected one of {displays}, got {value!r}"
+                )
+        real = self.realizations
+        if len(set(real.measurement)) != len(real.measurement):
+            raise ValueError("@realizations.measurement: expected distinct realizations")
+        if real.training in real.measurement:
+            raise ValueError(
+                "@realizations.training: expected a realization not used for measurement"
+            )
+        window = self.timing.measurement_s
+        for i, c in enumerate(self.cases):
+            if c.display not in displays:
+                raise ValueError(
+                    f"@cases[{i}].display: expected one of {displays}, got {c.display!r}"
+                )
+            if c.M_s is not None and not 0 < c.M_s < window:
+                raise ValueError(
+                    f"@cases[{i}].M_s: expected inside the measurement window (0, {window:g}) s"
+                )
+        names = Counter(c.case for c in self.cases)
+        for name, n in names.items():
+            if n > 1:
+                raise ValueError(f"@cases: case name {name!r} appears {n} times")
+        for d in displays:
+            Gs = [c.G for c in self.cases if c.display == d]
+            if not Gs:
+                raise ValueError(f"@cases: expected at least one case on display {d!r}")
+            for i, g in enumerate(Gs):
+                if any(_same_G(g, h) for h in Gs[:i]):
+                    raise ValueError(f"@cases: display {d!r} has two cases with G = {format_G(g)}")
+        return self
+
+
+#: the keys each part of the file allows, for "unknown key; expected one of ..."
+_ALLOWED: dict[str, tuple[str, ...]] = {
+    "": _TOP_KEYS,
+    "first_display": ("odd", "even"),
+    "realizations": ("measurement", "training"),
+    "timing": ("run_in_choices_s", "measurement_s"),
+    "cases": _CASE_KEYS,
+}
+
+
+def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
+    """One pydantic error as (key as the file writes it, what was expected)."""
+    key = ""
+    for part in error["loc"]:
+        key += f"[{part}]" if isinstance(part, int) else (f".{part}" if key else str(part))
+    kind, ctx, got = error["type"], error.get("ctx") or {}, error.get("input")
+    msg = str(error["msg"]).removeprefix("Value error, ")
+    if kind == "value_error" and msg.startswith("@"):
+        field, _, expected = msg[1:].partition(": ")
+        return (f"{key}.{field}" if key else field), expected
+    # the integer fields of the file (the error itself does not say the field's type)
+    integer = kind.startswith("int") or (
+        key.endswith(("repetitions", "training", "]"))
+        and ("realizations" in key or key.endswith("repetitions"))
+    )
+    number = "an integer" if integer else "a number"
+    if kind == "extra_forbidden":
+        parent = next((str(p) for p in reversed(error["loc"][:-1]) if isinstance(p, str)), "")
+        return key, f"unknown key; expected one of {', '.join(_ALLOWED.get(parent, ()))}"
+    if kind == "missing":
+        return key, "missing"
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<"}
+    bounds["less_than_equal"] = "<="
+    if kind in bounds:
+        limit = next(iter(ctx.values()))
+        return key, f"expected {number} {bounds[kind]} {limit:g}, got {got!r}"
+    if kind == "too_short":
+        return key, "expected a non-empty list"
+    if kind == "too_long":
+        return key, f"expected at most {ctx.get('max_length')} entries"
+    if kind.startswith(("float", "int", "finite")) or kind == "bool_type":
+        return key, f"expected {number}, got {got!r}"
+    if kind == "list_type":
+        return key, f"expected a list, got {got!r}"
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return key, f"expected a mapping, got {type(got).__name__}"
+    if kind == "string_pattern_mismatch":
+        return key, f"expected a name of letters, digits, '_' or '-', got {got!r}"
+    if kind.startswith("string"):
+        return key, f"expected a non-empty string, got {got!r}"
+    if kind == "literal_error":
+        return key, f"expected {ctx.get('expected', '')}, got {got!r}"
+    return key, f"{msg[:1].lower()}{msg[1:]}, got {got!r}"
+
+
 def load_definition(directory: str | Path) -> ExperimentDefinition:
     """Read and validate ``experiment.yaml`` of a run-table folder.
 
@@ -226,149 +410,38 @@ def load_definition(directory: str | Path) -> ExperimentDefinition:
         Naming the file, the key and what was expected.
     """
     path = Path(directory) / DEFINITION_FILE
-    src = str(path)
     data = _read_yaml(path)
-    _no_unknown(src, "", data, _TOP_KEYS)
-    fmt = _require(src, data, "format")
-    if fmt != FORMAT:
-        raise ConfigError(src, "format", f"expected {FORMAT!r}, got {fmt!r}")
-    name = _string(src, "name", _require(src, data, "name"))
-    source = _string(src, "source", data.get("source", ""), allow_empty=True)
-
-    displays_raw = _require(src, data, "displays")
-    if not isinstance(displays_raw, list) or not displays_raw:
-        raise ConfigError(src, "displays", "expected a non-empty list of display names")
-    displays = tuple(_display_name(src, f"displays[{i}]", d) for i, d in enumerate(displays_raw))
-    if len(set(displays)) != len(displays):
-        raise ConfigError(src, "displays", f"expected distinct names, got {list(displays)}")
-
-    first = _mapping(src, "first_display", _require(src, data, "first_display"))
-    _no_unknown(src, "first_display", first, ("odd", "even"))
-    firsts = {}
-    for parity in ("odd", "even"):
-        value = _require(src, first, parity, "first_display")
-        if value not in displays:
-            raise ConfigError(
-                src, f"first_display.{parity}", f"expected one of {list(displays)}, got {value!r}"
-            )
-        firsts[parity] = value
-
-    real = _mapping(src, "realizations", _require(src, data, "realizations"))
-    _no_unknown(src, "realizations", real, ("measurement", "training"))
-    measurement_raw = _require(src, real, "measurement", "realizations")
-    if not isinstance(measurement_raw, list) or not measurement_raw:
-        raise ConfigError(src, "realizations.measurement", "expected a non-empty list of integers")
-    measurement = tuple(
-        _positive_int(src, f"realizations.measurement[{i}]", r)
-        for i, r in enumerate(measurement_raw)
-    )
-    if len(set(measurement)) != len(measurement):
-        raise ConfigError(src, "realizations.measurement", "expected distinct realizations")
-    training = _positive_int(
-        src, "realizations.training", _require(src, real, "training", "realizations")
-    )
-    if training in measurement:
-        raise ConfigError(
-            src, "realizations.training", "expected a realization not used for measurement"
-        )
-
-    timing = _mapping(src, "timing", _require(src, data, "timing"))
-    _no_unknown(src, "timing", timing, ("run_in_choices_s", "measurement_s"))
-    run_in_raw = _require(src, timing, "run_in_choices_s", "timing")
-    if not isinstance(run_in_raw, list) or not run_in_raw:
-        raise ConfigError(src, "timing.run_in_choices_s", "expected a non-empty list of seconds")
-    run_in = tuple(
-        _number(src, f"timing.run_in_choices_s[{i}]", v, minimum=0.0)
-        for i, v in enumerate(run_in_raw)
-    )
-    measurement_s = _number(
-        src, "timing.measurement_s", _require(src, timing, "measurement_s", "timing"), positive=True
-    )
-
-    cases_raw = _require(src, data, "cases")
-    if not isinstance(cases_raw, list) or not cases_raw:
-        raise ConfigError(src, "cases", "expected a non-empty list of cases")
-    cases = tuple(
-        _case(src, f"cases[{i}]", c, displays, measurement_s) for i, c in enumerate(cases_raw)
-    )
-    names = Counter(c.case for c in cases)
-    for c in cases:
-        if names[c.case] > 1:
-            raise ConfigError(src, "cases", f"case name {c.case!r} appears {names[c.case]} times")
-    for d in displays:
-        on_display = [c for c in cases if c.display == d]
-        if not on_display:
-            raise ConfigError(src, "cases", f"expected at least one case on display {d!r}")
-        Gs = [c.G for c in on_display]
-        for i, g in enumerate(Gs):
-            if any(_same_G(g, h) for h in Gs[:i]):
-                raise ConfigError(
-                    src, "cases", f"display {d!r} has two cases with G = {format_G(g)}"
-                )
+    try:
+        f = _DefinitionFile.model_validate(data)
+    except ValidationError as exc:
+        key, expected = _describe(exc.errors()[0])
+        raise ConfigError(str(path), key, expected) from None
     return ExperimentDefinition(
-        name=name,
-        source=source,
-        displays=displays,
-        first_display_odd=firsts["odd"],
-        first_display_even=firsts["even"],
-        measurement_realizations=measurement,
-        training_realization=training,
-        run_in_choices_s=run_in,
-        measurement_s=measurement_s,
-        cases=cases,
-    )
-
-
-def _case(
-    src: str, key: str, raw: Any, displays: tuple[str, ...], measurement_s: float
-) -> CaseSpec:
-    item = _mapping(src, key, raw)
-    _no_unknown(src, key, item, _CASE_KEYS)
-    for k in _CASE_KEYS:
-        _require(src, item, k, key)
-    display = item["display"]
-    if display not in displays:
-        raise ConfigError(
-            src, f"{key}.display", f"expected one of {list(displays)}, got {display!r}"
-        )
-    name = _string(src, f"{key}.case", item["case"])
-    condition = item["condition"]
-    if condition not in ("DYN1", "DYN12"):
-        raise ConfigError(src, f"{key}.condition", f"expected DYN1 or DYN12, got {condition!r}")
-    G = _number(src, f"{key}.G", item["G"], minimum=0.0)
-    if (condition == "DYN1") != (G == 0):
-        raise ConfigError(src, f"{key}.G", "expected G = 0 for DYN1 and G > 0 for DYN12")
-    K_c1 = _number(src, f"{key}.K_c1", item["K_c1"], positive=True)
-    w_b1 = _number(src, f"{key}.w_b1", item["w_b1"], minimum=0.0)
-    optional: dict[str, float | None] = {}
-    for k in ("K_c2", "w_b2", "M_s", "T_tr_s"):
-        value = item[k]
-        if condition == "DYN1":
-            if value is not None:
-                raise ConfigError(src, f"{key}.{k}", "expected null for a DYN1 case")
-            optional[k] = None
-        elif k == "T_tr_s" and value is None:
-            optional[k] = None
-        else:
-            optional[k] = _number(src, f"{key}.{k}", value, minimum=0.0, positive=k == "K_c2")
-    M = optional["M_s"]
-    if M is not None and not 0 < M < measurement_s:
-        raise ConfigError(
-            src, f"{key}.M_s", f"expected inside the measurement window (0, {measurement_s:g}) s"
-        )
-    repetitions = _positive_int(src, f"{key}.repetitions", item["repetitions"])
-    return CaseSpec(
-        display=display,
-        case=name,
-        condition=condition,
-        K_c1=K_c1,
-        w_b1=w_b1,
-        K_c2=optional["K_c2"],
-        w_b2=optional["w_b2"],
-        G=G,
-        M_s=M,
-        T_tr_s=optional["T_tr_s"],
-        repetitions=repetitions,
+        name=f.name,
+        source=f.source,
+        displays=tuple(f.displays),
+        first_display_odd=f.first_display.odd,
+        first_display_even=f.first_display.even,
+        measurement_realizations=tuple(f.realizations.measurement),
+        training_realization=f.realizations.training,
+        run_in_choices_s=tuple(float(v) for v in f.timing.run_in_choices_s),
+        measurement_s=float(f.timing.measurement_s),
+        cases=tuple(
+            CaseSpec(
+                display=c.display,
+                case=c.case,
+                condition=c.condition,
+                K_c1=float(c.K_c1),
+                w_b1=float(c.w_b1),
+                K_c2=None if c.K_c2 is None else float(c.K_c2),
+                w_b2=None if c.w_b2 is None else float(c.w_b2),
+                G=float(c.G),
+                M_s=None if c.M_s is None else float(c.M_s),
+                T_tr_s=None if c.T_tr_s is None else float(c.T_tr_s),
+                repetitions=c.repetitions,
+            )
+            for c in f.cases
+        ),
     )
 
 
@@ -665,58 +738,6 @@ def _order_from(first: str, displays: tuple[str, ...]) -> tuple[str, ...]:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     return read_yaml_mapping(path, "the experiment definition")
-
-
-def _require(src: str, data: Mapping[str, Any], key: str, parent: str = "") -> Any:
-    if key not in data:
-        raise ConfigError(src, f"{parent}.{key}" if parent else key, "missing")
-    return data[key]
-
-
-def _no_unknown(src: str, parent: str, data: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
-    for key in data:
-        if key not in allowed:
-            where = f"{parent}.{key}" if parent else str(key)
-            raise ConfigError(src, where, f"unknown key; expected one of {', '.join(allowed)}")
-
-
-def _mapping(src: str, key: str, value: Any) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(src, key, f"expected a mapping, got {type(value).__name__}")
-    return value
-
-
-def _string(src: str, key: str, value: Any, *, allow_empty: bool = False) -> str:
-    if not isinstance(value, str) or (not allow_empty and not value.strip()):
-        raise ConfigError(src, key, f"expected a non-empty string, got {value!r}")
-    return value
-
-
-def _display_name(src: str, key: str, value: Any) -> str:
-    # the name becomes a file name (<display>.csv), so keep it to plain characters
-    if not isinstance(value, str) or not value or not all(c.isalnum() or c in "_-" for c in value):
-        raise ConfigError(
-            src, key, f"expected a name of letters, digits, '_' or '-', got {value!r}"
-        )
-    return value
-
-
-def _number(
-    src: str, key: str, value: Any, *, minimum: float | None = None, positive: bool = False
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(src, key, f"expected a number, got {value!r}")
-    if positive and value <= 0:
-        raise ConfigError(src, key, f"expected a number > 0, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise ConfigError(src, key, f"expected a number >= {minimum:g}, got {value!r}")
-    return float(value)
-
-
-def _positive_int(src: str, key: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(src, key, f"expected an integer >= 1, got {value!r}")
-    return value
 
 
 def _cell_int(src: str, line: int, column: str, text: str, *, minimum: int) -> int:
