@@ -87,7 +87,7 @@ def _one_of(allowed: frozenset[str]) -> AfterValidator:
 
 
 Seed = Annotated[int, Field(ge=0, le=2**63 - 1)]
-Positive = Annotated[int, Field(ge=1, le=1_000_000)]
+Positive = Annotated[int, Field(ge=1, le=2**31 - 1)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 Finite = Annotated[float, Field(ge=-1e9, le=1e9)]
 
