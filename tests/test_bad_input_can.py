@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from hardware.codec import StickReading
 from hardware.profiles import ProfileError, load_profile
 from hardware.receiver import Receiver, ReceiverConfig
 from tests.conftest import wait_for
@@ -24,7 +25,8 @@ def test_codec_refuses_a_frame_longer_than_its_dbc_message() -> None:
     (short,) = profile.decode(good.arbitration_id, good.data[:2], False)
     assert short.status == "error_value" and "2 bytes" in short.detail
     # the right length still decodes
-    assert profile.decode(good.arbitration_id, good.data, False)[0].angle_deg == 2.0
+    (ok,) = profile.decode(good.arbitration_id, good.data, False)
+    assert isinstance(ok, StickReading) and ok.angle_deg == 2.0
 
 
 def test_wrong_dlc_on_a_virtual_bus_is_a_fault_and_an_invalid_sample(buses, channel: str) -> None:
