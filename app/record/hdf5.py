@@ -20,6 +20,7 @@ import h5py
 import numpy as np
 
 from app.errors import RecordError
+from app.record.folders import is_disk_full
 from app.record.layout import (
     EVENT_DATASETS,
     FINAL_SUFFIX,
@@ -29,6 +30,9 @@ from app.record.layout import (
     STRING_DATASETS,
     TICK_DATASETS,
 )
+from app.record.lock import RecordLock
+from app.record.superblock import clear_status_flags
+from app.record.validate import check_attrs, check_dataset, check_schema_version
 
 __all__ = [
     "DiskFullError",
@@ -48,19 +52,15 @@ _TICK_BYTES = sum(np.dtype(dt).itemsize for dt in TICK_DATASETS.values())
 _RESERVE_OVERHEAD = 512 * 1024
 RESERVE_SUFFIX = ".reserve"
 CREATING_SUFFIX = ".creating"
+#: the final record being assembled from the closed partial (never a half-written final name)
+FINISHING_SUFFIX = ".finishing"
+#: environment variable of the crash tests: kill this process at a named point of finish()
+TEST_KILL_ENV = "TRACKEXP_TEST_KILL_AT"
 _CHUNK_CACHE_BYTES = 64 * 1024
 
 
 class DiskFullError(RecordError):
     """The disk filled up; what was recorded is kept."""
-
-
-def is_disk_full(exc: BaseException) -> bool:
-    """True for ENOSPC, whether it comes as an OSError or as HDF5's RuntimeError text."""
-    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
-        return True
-    text = str(exc)
-    return "errno = 28" in text or "No space left on device" in text
 
 
 @dataclass
@@ -130,22 +130,23 @@ def read_record(path: str | os.PathLike[str], datasets: Sequence[str] | None = N
     except OSError as exc:
         raise RecordError(f"{p}: not an HDF5 file ({exc})") from None
     with f:
-        attrs = {k: _py(v) for k, v in f.attrs.items()}
-        if "schema_version" not in attrs:
-            raise RecordError(f"{p}: not a trackexp run record (no schema_version attribute)")
-        if int(attrs["schema_version"]) > SCHEMA_VERSION:
-            raise RecordError(
-                f"{p}: record schema_version {attrs['schema_version']} is newer than this "
-                f"trackexp reads ({SCHEMA_VERSION}); upgrade trackexp"
-            )
+        try:
+            attrs = {k: _py(v) for k, v in f.attrs.items()}
+        except (OSError, TypeError, ValueError, UnicodeDecodeError) as exc:
+            raise RecordError(f"{p}: attributes not readable ({exc})") from None
+        check_attrs(p, attrs)
         data: dict[str, np.ndarray] = {}
 
         def visit(name: str, obj: Any) -> None:
             if isinstance(obj, h5py.Dataset):
-                if h5py.check_string_dtype(obj.dtype) is not None:
-                    data[name] = np.array(obj.asstr()[()], dtype=object)
-                else:
-                    data[name] = obj[()]
+                check_dataset(p, name, obj.dtype, obj.shape)
+                try:
+                    if h5py.check_string_dtype(obj.dtype) is not None:
+                        data[name] = np.array(obj.asstr()[()], dtype=object)
+                    else:
+                        data[name] = obj[()]
+                except (OSError, ValueError, UnicodeDecodeError) as exc:
+                    raise RecordError(f"{p}: dataset {name} not readable ({exc})") from None
 
         if datasets is None:
             f.visititems(visit)
@@ -200,18 +201,28 @@ def write_record(
         raise ValueError(f"record attributes missing: {', '.join(missing)}")
     # not the streaming writer's partial name: that may be the file being recovered
     partial = final.with_name(final.name + ".writing")
-    with h5py.File(partial, "w") as f:
-        for k, v in full.items():
-            f.attrs[k] = _attr_value(v)
-        dtypes = {**TICK_DATASETS, **EVENT_DATASETS}
-        for name in (*dtypes, *STRING_DATASETS):
-            if name not in data:
-                data = {**data, name: []}
-        for name, values in data.items():
-            if name in STRING_DATASETS:
-                f.create_dataset(name, data=np.asarray(list(values), dtype=object), dtype=_STR)
-            else:
-                f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+    try:
+        with h5py.File(partial, "w") as f:
+            for k, v in full.items():
+                f.attrs[k] = _attr_value(v)
+            dtypes = {**TICK_DATASETS, **EVENT_DATASETS}
+            for name in (*dtypes, *STRING_DATASETS):
+                if name not in data:
+                    data = {**data, name: []}
+            for name, values in data.items():
+                if name in STRING_DATASETS:
+                    f.create_dataset(name, data=np.asarray(list(values), dtype=object), dtype=_STR)
+                else:
+                    f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+    except BaseException as exc:
+        # a failed write leaves nothing behind (a full disk, a bad value)
+        partial.unlink(missing_ok=True)
+        if isinstance(exc, OSError | RuntimeError) and is_disk_full(exc):
+            raise DiskFullError(
+                f"{final.parent}: disk full while writing {final.name}; nothing was changed "
+                "(free some space and try again)"
+            ) from None
+        raise
     os.replace(partial, final)
     return final
 
@@ -377,17 +388,50 @@ class RecordWriter:
         self._guard(self._f.flush)
 
     def finish(self, attrs: Mapping[str, Any]) -> Path:
-        """Close the file, write the final attributes, and give it its final name."""
+        """Close the file and publish it, with the final attributes, under its final name.
+
+        The partial file is never reopened for writing (why: HDF5 marks a file
+        opened for writing without SWMR as "open for write" in its superblock,
+        and a kill in that window left a partial that no HDF5 reader opens). The
+        closed partial is copied, final attributes and all, into
+        ``<name>.h5.finishing``, which is made durable and linked to the final
+        name (a link never replaces an existing file); only then is the partial
+        removed. A kill at any moment leaves the intact partial (for
+        :func:`recover_partial`), or the final record plus a partial that is its
+        copy (removed by the next recover).
+
+        Raises
+        ------
+        DiskFullError
+            No space for the final copy; the partial is kept as it is.
+        """
         self._guard(self._f.flush)
         self._f.close()
+        # the reserve gives the space for the final copy
         self._release_reserve()
-        with h5py.File(self.partial, "r+") as f:
-            for k, v in attrs.items():
-                f.attrs[k] = _attr_value(v)
-        _fsync(self.partial)
-        if self.final.exists():
-            raise FileExistsError(f"{self.final}: exists; records are never overwritten")
-        os.replace(self.partial, self.final)
+        tmp = self.final.with_name(self.final.name + FINISHING_SUFFIX)
+        try:
+            with h5py.File(self.partial, "r") as src, h5py.File(tmp, "x", libver="latest") as dst:
+                for k, v in src.attrs.items():
+                    dst.attrs[k] = v
+                for k, v in attrs.items():
+                    dst.attrs[k] = _attr_value(v)
+                for name in src:
+                    src.copy(src[name], dst, name=name)
+                _test_kill_point("finish-copy")
+            _fsync(tmp)
+            _publish(tmp, self.final)
+        except BaseException as exc:
+            tmp.unlink(missing_ok=True)
+            if isinstance(exc, OSError | RuntimeError) and is_disk_full(exc):
+                raise DiskFullError(
+                    f"{self.final.parent}: disk full while finishing the record; everything "
+                    f"recorded is kept in {self.partial.name} (free space, then "
+                    "`trackexp recover` it)"
+                ) from None
+            raise
+        _test_kill_point("finish-published")
+        self.partial.unlink()
         _fsync(self.final.parent)
         return self.final
 
@@ -398,6 +442,63 @@ class RecordWriter:
             self._f.close()
         self._release_reserve()
         return self.partial
+
+
+def _test_kill_point(name: str) -> None:
+    """Crash tests only: SIGKILL this process at the named point when the environment asks."""
+    if os.environ.get(TEST_KILL_ENV) == name:
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _publish(tmp: Path, final: Path) -> None:
+    """Give ``tmp`` the name ``final`` without ever replacing an existing file."""
+    try:
+        os.link(tmp, final)
+    except FileExistsError:
+        raise FileExistsError(f"{final}: exists; records are never overwritten") from None
+    except OSError:
+        # a file system without hard links (FAT ...): the name is reserved by our lock
+        if final.exists():
+            raise FileExistsError(f"{final}: exists; records are never overwritten") from None
+        os.replace(tmp, final)
+        return
+    tmp.unlink()
+    _fsync(final.parent)
+
+
+def _open_partial(src: Path, work: Path) -> h5py.File:
+    """Open a partial for reading; one left "open for write" by a kill is read from a copy.
+
+    The copy (``work``) gets its consistency flags cleared as ``h5clear -s`` does; the
+    partial itself is never changed.
+    """
+    try:
+        return h5py.File(src, "r", swmr=True)
+    except OSError:
+        pass
+    try:
+        return h5py.File(src, "r")
+    except OSError as exc:
+        first = exc
+    if "already open for write" not in str(first) and "consistency flag" not in str(first):
+        raise RecordError(f"{src}: not readable as HDF5 ({first})") from None
+    import shutil
+
+    try:
+        shutil.copyfile(src, work)
+        clear_status_flags(work)
+        return h5py.File(work, "r")
+    except (OSError, ValueError) as exc:
+        work.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise DiskFullError(
+                f"{src}: disk full while recovering it; nothing was changed"
+            ) from None
+        raise RecordError(
+            f"{src}: not readable as HDF5 ({first}; clearing the flags: {exc})"
+        ) from None
 
 
 def recover_partial(
@@ -425,25 +526,55 @@ def recover_partial(
         raise RecordError(f"{src}: not a partial record (name does not end in {PARTIAL_SUFFIX})")
     if not src.is_file():
         raise RecordError(f"{src}: no such file")
+    # never touch a partial whose writer is alive (RecordBusy names its pid)
+    with RecordLock.acquire(src):
+        return _recover_locked(src, reason)
+
+
+def _same_run(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    keys = ("start_time_utc", "participant", "case", "realization", "run_index")
+    return all(a.get(k) == b.get(k) for k in keys) and bool(a.get("start_time_utc"))
+
+
+def _recover_locked(src: Path, reason: str) -> Path:
     dst = final_name(src)
-    if dst.exists():
-        raise RecordError(f"{dst}: exists; refusing to overwrite it with a recovered copy")
+    leftovers = [dst.with_name(dst.name + s) for s in (RESERVE_SUFFIX, FINISHING_SUFFIX)]
+    work = dst.with_name(dst.name + ".recovering")
+    f = _open_partial(src, work)
     try:
-        f = h5py.File(src, "r", swmr=True)
-    except OSError:
+        with f:
+            try:
+                attrs = {k: _py(v) for k, v in f.attrs.items()}
+            except (OSError, TypeError, ValueError, UnicodeDecodeError) as exc:
+                raise RecordError(f"{src}: attributes not readable ({exc})") from None
+            check_schema_version(src, attrs)
+            data: dict[str, Any] = {}
+            for name in (*TICK_DATASETS, *EVENT_DATASETS, *STRING_DATASETS):
+                if name in f:
+                    ds = f[name]
+                    try:
+                        data[name] = ds.asstr()[()] if name in STRING_DATASETS else ds[()]
+                    except (OSError, ValueError, TypeError) as exc:
+                        raise RecordError(f"{src}: dataset {name} not readable ({exc})") from None
+    finally:
+        work.unlink(missing_ok=True)
+    if dst.exists():
+        # killed between publishing the final record and removing the partial: the
+        # partial is a copy of what the final record holds
         try:
-            f = h5py.File(src, "r")
-        except OSError as exc:
-            raise RecordError(f"{src}: not readable as HDF5 ({exc})") from None
-    with f:
-        attrs = {k: _py(v) for k, v in f.attrs.items()}
-        if "schema_version" not in attrs:
-            raise RecordError(f"{src}: not a trackexp record (no schema_version attribute)")
-        data: dict[str, Any] = {}
-        for name in (*TICK_DATASETS, *EVENT_DATASETS, *STRING_DATASETS):
-            if name in f:
-                ds = f[name]
-                data[name] = ds.asstr()[()] if name in STRING_DATASETS else ds[()]
+            done = read_record(dst, ("t",))
+        except RecordError:
+            done = None
+        if (
+            done is not None
+            and _same_run(done.attrs, attrs)
+            and len(done["t"]) >= len(data.get("t", ()))
+        ):
+            src.unlink()
+            for left in leftovers:
+                left.unlink(missing_ok=True)
+            return dst
+        raise RecordError(f"{dst}: exists; refusing to overwrite it with a recovered copy")
     n = min((len(data[k]) for k in TICK_DATASETS if k in data), default=0)
     for k in TICK_DATASETS:
         if k in data:
@@ -458,10 +589,14 @@ def recover_partial(
             data[k] = data[k][:n_f]
     attrs.pop("schema_version", None)
     attrs.update(complete=False, recovered=True, recovered_ticks=int(n), recovery_note=reason)
+    for key in REQUIRED_ATTRS:  # a partial from a foreign writer: refuse rather than guess
+        if key not in attrs and key != "schema_version":
+            raise RecordError(f"{src}: not a complete trackexp partial (attribute {key} missing)")
     out = write_record(dst, attrs, data)
     _fsync(out)
     read_record(out)  # raises if what we wrote cannot be read back
     src.unlink()
-    # the crashed writer's reserve file is of no use any more
-    dst.with_name(dst.name + RESERVE_SUFFIX).unlink(missing_ok=True)
+    # the crashed writer's reserve and an unfinished final copy are of no use any more
+    for left in leftovers:
+        left.unlink(missing_ok=True)
     return out

@@ -27,8 +27,10 @@ from app.loop.clock import VirtualClock
 from app.loop.ring import H_STOP, StateRing
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler, TimingStats
+from app.record.folders import prepare_out_dir
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.lock import lock_name, reserve_record
 from app.run.build import build_device, build_forcing, build_task, geometry_from_lab, task_spec
 from app.run.plan import RunPlan
 from app.run.recorder import Recorder, RecorderThread
@@ -78,7 +80,7 @@ def record_path(out_dir: Path, stem: str) -> Path:
     for n in range(1, 10_000):
         name = stem if n == 1 else f"{stem}_{n}"
         final = out_dir / f"{name}{FINAL_SUFFIX}"
-        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final))
+        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final), lock_name(final))
         if not any(p.exists() for p in taken):
             return final
     raise UserError(f"{out_dir}: too many records named {stem}*")
@@ -213,14 +215,20 @@ def execute_run(
         build_forcing(exp, plan.realization, plan.run_in_s)
     except ValueError as exc:
         raise UserError(f"run {plan.case} realization {plan.realization}: {exc}") from None
-    out_dir.mkdir(parents=True, exist_ok=True)
-    final = record_path(out_dir, stem or plan.file_stem())
-    attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
-    if presenter is not None:
-        attrs |= presenter.screen.attrs()
-    if opts.fast:
-        return _run_fast(plan, exp, lab, final, attrs, opts, presenter)
-    return _run_realtime(plan, exp, lab, final, attrs, opts, presenter)
+    prepare_out_dir(out_dir)
+    # the name is reserved (and locked) until the record has its final name: no other run
+    # takes it, and no recover / resume touches the partial while this run writes it
+    name_lock = reserve_record(out_dir, stem or plan.file_stem())
+    try:
+        final = name_lock.final
+        attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
+        if presenter is not None:
+            attrs |= presenter.screen.attrs()
+        if opts.fast:
+            return _run_fast(plan, exp, lab, final, attrs, opts, presenter)
+        return _run_realtime(plan, exp, lab, final, attrs, opts, presenter)
+    finally:
+        name_lock.release()
 
 
 def _ring_capacity(lab: LabConfig, seconds: float) -> int:
