@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -11,25 +12,67 @@ def register(sub: argparse._SubParsersAction) -> None:
         "recover",
         help="recover .h5.partial files left by a crash",
         description="Turn each .h5.partial (or every one under a folder) into a .h5 record "
-        "marked complete=false, keeping everything up to the writer's last flush.",
+        "marked complete=false, keeping everything up to the writer's last flush. A partial "
+        "that a running trackexp is still writing is left alone. In a folder, a file that "
+        "cannot be recovered is named with its reason and skipped.",
     )
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="partial files or folders")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit with status 2 when any file was skipped (unreadable, or still recording)",
+    )
     p.set_defaults(func=run)
 
 
+def _leftovers(folder: Path) -> list[str]:
+    """Remove side files of crashed writers that hold nothing recorded; one line each."""
+    from app.record.hdf5 import CREATING_SUFFIX, FINISHING_SUFFIX, partial_name
+    from app.record.layout import FINAL_SUFFIX
+    from app.record.lock import LOCK_SUFFIX, RecordBusy, RecordLock
+
+    lines = []
+    for suffix, what in (
+        (CREATING_SUFFIX, "a record that was being set up; nothing was recorded"),
+        (FINISHING_SUFFIX, "an unfinished final copy; the partial record still holds the data"),
+        (LOCK_SUFFIX, "a lock file left by a crash"),
+    ):
+        for left in sorted(folder.rglob(f"*{FINAL_SUFFIX}{suffix}")):
+            final = left.with_name(left.name[: -len(suffix)])
+            if suffix == LOCK_SUFFIX and partial_name(final).exists():
+                continue  # recovering the partial removes it
+            try:
+                with RecordLock.acquire(final):
+                    # an unfinished copy goes only while the partial (or the final) is there
+                    if suffix == FINISHING_SUFFIX and not (
+                        partial_name(final).exists() or final.exists()
+                    ):
+                        continue
+                    if suffix != LOCK_SUFFIX:
+                        left.unlink(missing_ok=True)
+                        lines.append(f"removed {left} ({what})")
+                    elif left.exists():
+                        lines.append(f"removed {left} ({what})")
+            except RecordBusy:
+                continue  # a live writer's file
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
-    from app.errors import UserError
-    from app.record.hdf5 import CREATING_SUFFIX, recover_partial
-    from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+    from app.errors import RecordError, UserError
+    from app.record.hdf5 import recover_partial
+    from app.record.layout import PARTIAL_SUFFIX
+    from app.record.lock import RecordBusy
 
     files: list[Path] = []
+    from_dirs: set[Path] = set()
     for p in args.paths:
         if p.is_dir():
-            files.extend(sorted(p.rglob(f"*{PARTIAL_SUFFIX}")))
-            # a crash while a record was being set up, before anything was recorded
-            for left in sorted(p.rglob(f"*{FINAL_SUFFIX}{CREATING_SUFFIX}")):
-                left.unlink()
-                print(f"removed {left} (a record that was being set up; nothing was recorded)")
+            found = sorted(p.rglob(f"*{PARTIAL_SUFFIX}"))
+            files.extend(found)
+            from_dirs.update(found)
+            for line in _leftovers(p):
+                print(line)
         elif p.exists():
             files.append(p)
         else:
@@ -37,7 +80,24 @@ def run(args: argparse.Namespace) -> int:
     if not files:
         print("no partial records found")
         return 0
+    skipped: list[str] = []
     for f in files:
-        out = recover_partial(f)
+        try:
+            out = recover_partial(f)
+        except RecordBusy as exc:
+            # a live run's file is never an error of the file: say so and go on
+            skipped.append(str(exc))
+            print(f"skipped {exc}", file=sys.stderr)
+            continue
+        except RecordError as exc:
+            if f not in from_dirs:
+                raise  # a file named on the command line: its error is the answer
+            skipped.append(str(exc))
+            print(f"skipped {exc}", file=sys.stderr)
+            continue
         print(out)
+    if skipped:
+        print(f"{len(skipped)} of {len(files)} partial records skipped", file=sys.stderr)
+        if args.strict:
+            raise UserError(f"--strict: {len(skipped)} partial record(s) skipped (see above)")
     return 0

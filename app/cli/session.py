@@ -131,32 +131,37 @@ def run(args: argparse.Namespace) -> int:
             )
     if args.max_runs is not None and args.max_runs < 1:
         raise UserError(f"--max-runs {args.max_runs}: expected >= 1")
-    folder, manifest, created = open_session(
-        args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
-        require_existing=args.resume,
-    )  # fmt: skip
-    todo = [r for r in manifest.runs if not r.done]
-    print(
-        f"{'new session' if created else 'resuming session'} {manifest.session_id} in {folder}: "
-        f"participant {manifest.participant}, display order {', '.join(manifest.display_order)}, "
-        f"{len(manifest.runs) - len(todo)} of {len(manifest.runs)} runs done"
-    )
-    if displays and displays != manifest.display_order[: len(displays)]:
+    from app.session.lock import hold_session
+    from app.session.runner import session_folder
+
+    # one session per participant folder: a second one refuses, naming the holder
+    with hold_session(session_folder(args.out, args.participant)):
+        folder, manifest, created = open_session(
+            args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
+            require_existing=args.resume,
+        )  # fmt: skip
+        todo = [r for r in manifest.runs if not r.done]
         print(
-            f"note: display order {', '.join(displays)} is not the participant's counterbalanced order"
+            f"{'new session' if created else 'resuming session'} {manifest.session_id} in {folder}: "
+            f"participant {manifest.participant}, display order {', '.join(manifest.display_order)}, "
+            f"{len(manifest.runs) - len(todo)} of {len(manifest.runs)} runs done"
         )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
-    outcome = run_session(
-        folder, manifest, exp, lab, opts, choose_decide(args, lab), partial(open_presenter, lab),
-        displays=displays, max_runs=args.max_runs,
-    )  # fmt: skip
-    counts: dict[str, int] = {}
-    for r in manifest.runs:
-        r.refresh()
-        counts[r.status] = counts.get(r.status, 0) + 1
-    summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-    print(
-        f"session {outcome.state} after {outcome.attempts} runs in {outcome.elapsed_s:.1f} s: {summary}"
-    )
-    print(folder)
+        if displays and displays != manifest.display_order[: len(displays)]:
+            print(
+                f"note: display order {', '.join(displays)} is not the participant's counterbalanced order"
+            )
+        opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
+        outcome = run_session(
+            folder, manifest, exp, lab, opts, choose_decide(args, lab), partial(open_presenter, lab),
+            displays=displays, max_runs=args.max_runs,
+        )  # fmt: skip
+        counts: dict[str, int] = {}
+        for r in manifest.runs:
+            r.refresh()
+            counts[r.status] = counts.get(r.status, 0) + 1
+        summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+        print(
+            f"session {outcome.state} after {outcome.attempts} runs in {outcome.elapsed_s:.1f} s: {summary}"
+        )
+        print(folder)
     return 0 if outcome.state in ("finished", "quit", "limit") else 1

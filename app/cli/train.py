@@ -90,22 +90,26 @@ def run(args: argparse.Namespace) -> int:
         runs = 5
     if (runs is not None and runs < 1) or args.max_runs < 1:
         raise UserError("--runs and --max-runs: expected >= 1")
-    folder, manifest, created = open_session(
-        args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
-        require_existing=args.resume,
-    )  # fmt: skip
-    before = sum(1 for t in manifest.training if t.display == args.display)
-    print(
-        f"training {args.display} in {'new session' if created else 'session'} "
-        f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
-    )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
-    with open_presenter(lab, args.display) as presenter:
-        done, stability = run_training(
-            folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,
-            runs=runs, max_runs=args.max_runs, until_stable=args.until_stable, criterion=crit,
-            decide=choose_decide(args, lab), presenter=presenter,
+    from app.session.lock import hold_session
+    from app.session.runner import session_folder
+
+    with hold_session(session_folder(args.out, args.participant)):
+        folder, manifest, created = open_session(
+            args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
+            require_existing=args.resume,
         )  # fmt: skip
-    print(f"{done} training runs; {stability.summary(crit)}")
-    print(folder)
+        before = sum(1 for t in manifest.training if t.display == args.display)
+        print(
+            f"training {args.display} in {'new session' if created else 'session'} "
+            f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
+        )
+        opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
+        with open_presenter(lab, args.display) as presenter:
+            done, stability = run_training(
+                folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,
+                runs=runs, max_runs=args.max_runs, until_stable=args.until_stable, criterion=crit,
+                decide=choose_decide(args, lab), presenter=presenter,
+            )  # fmt: skip
+        print(f"{done} training runs; {stability.summary(crit)}")
+        print(folder)
     return 0

@@ -34,6 +34,7 @@ from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import RecordError, UserError
 from app.record.hdf5 import RESERVE_SUFFIX, partial_name, read_record, recover_partial
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.lock import locked_by
 from app.run.execute import RunOptions, RunResult, execute_run, record_path
 from app.run.plan import RunPlan
 from app.session import manifest as mf
@@ -310,6 +311,9 @@ def _settle_from_disk(folder: Path, att: Attempt) -> str:
     """Settle an attempt left ``running`` by a crash, from what is on disk."""
     final = folder / att.file
     partial = partial_name(final)
+    busy = locked_by(final)
+    if busy is not None:  # a live writer: neither its partial nor its reserve is ours
+        return f"{att.file}: recording in progress by pid {busy}; left as it is"
     # the writer's disk-space reserve holds no data; after a crash it is only in the way
     final.with_name(final.name + RESERVE_SUFFIX).unlink(missing_ok=True)
     if partial.exists():

@@ -1,0 +1,64 @@
+"""One session at a time per participant folder: an OS advisory lock held for the session's life.
+
+Why: two sessions in one folder each take the other's running attempt for a
+crashed one, run the same runs and overwrite each other's manifest. The lock is
+an ``flock`` on ``<folder>/.session.lock`` (released by the kernel when the
+process dies, so a crashed session never blocks the next); the file says who
+holds it, for the refusal message only.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import platform
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from pathlib import Path
+
+from app.errors import UserError
+from app.record.folders import prepare_out_dir
+
+__all__ = ["SESSION_LOCK_NAME", "SessionBusy", "hold_session"]
+
+SESSION_LOCK_NAME = ".session.lock"
+
+
+class SessionBusy(UserError):
+    """Another live process runs a session in this folder."""
+
+
+@contextmanager
+def hold_session(folder: Path) -> Iterator[Path]:
+    """Hold the session lock of ``folder`` (created if missing) until the block ends.
+
+    Raises
+    ------
+    SessionBusy
+        Another process holds it; the message names its pid, host and start time.
+    UserError
+        The folder cannot be created or written.
+    """
+    folder = prepare_out_dir(Path(folder))
+    path = folder / SESSION_LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 256, 0).decode("utf-8", "replace").strip() or "another process"
+            raise SessionBusy(
+                f"{folder}: a session is already running in this folder ({holder}); "
+                "wait for it to end, or stop it, before starting another"
+            ) from None
+        stamp = datetime.now(UTC).isoformat(timespec="seconds")
+        text = f"pid {os.getpid()} on {platform.node()} since {stamp}\n"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, text.encode("utf-8"), 0)
+        yield folder
+    finally:
+        os.close(fd)  # drops the lock; the file stays (removing it would race a new holder)
