@@ -110,6 +110,23 @@ class TimingLimits:
 
 
 @dataclass(frozen=True, config=_STRICT)
+class StallLimits:
+    """Beyond any of these the loop stalled and the run is invalid (``invalid_reason``).
+
+    Decision (the seed is silent): a freeze the participant can see -- half a second
+    without a tick, half a second of ticks not served, or a stick sample half a second
+    old -- makes the run no longer the experiment the seed describes.
+    """
+
+    #: ticks not served in real time (input held, not shown) over the whole run
+    max_missed_ticks: Annotated[int, Field(ge=0, le=1_000_000)] = 50
+    #: longest time between the wake-ups of two consecutive ticks
+    max_gap_s: Annotated[float, Field(gt=0, le=3600)] = 0.5
+    #: oldest stick sample a tick may use (valid samples; invalid ones are input faults)
+    max_input_age_s: Annotated[float, Field(gt=0, le=3600)] = 0.5
+
+
+@dataclass(frozen=True, config=_STRICT)
 class LabConfig:
     name: str = "default"
     loop: LoopConfig = field(default_factory=LoopConfig)
@@ -117,3 +134,4 @@ class LabConfig:
     stick: StickConfig = field(default_factory=StickConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     timing_limits: TimingLimits = field(default_factory=TimingLimits)
+    stall_limits: StallLimits = field(default_factory=StallLimits)

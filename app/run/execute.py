@@ -144,8 +144,12 @@ def _disk_full(final: Path) -> UserError:
     )
 
 
+def _fault_word(kind: str) -> str:
+    return "loop stall" if kind.startswith("stall_") else "input fault"
+
+
 def _show_fault(t: float, kind: str, detail: str) -> None:
-    print(f"  input fault at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
+    print(f"  {_fault_word(kind)} at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
 
 
 def _recorder(
@@ -158,6 +162,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        stall=lab.stall_limits,
     )
 
 
@@ -269,7 +274,7 @@ def _finish(
     reason = ""
     if input_faults:
         first = input_faults[0]
-        reason = f"input fault at t={first[0]:.3f} s: {first[1]} ({first[2]})"
+        reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
     final_attrs.update(
         complete=complete,

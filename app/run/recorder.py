@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from app.config.lab import StallLimits
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats, timing_stats
 from app.record.hdf5 import RecordWriter
@@ -45,8 +46,12 @@ class Recorder:
         flush_interval_s: float = 0.5,
         steady_state_s: float = 30.0,
         on_fault: Callable[[float, str, str], None] | None = None,
+        stall: StallLimits | None = None,
     ) -> None:
         self.on_fault = on_fault
+        self.stall = stall
+        self._stalls_seen: set[str] = set()
+        self._prev_wake_ns: int | None = None
         self.writer = writer
         self.ring = ring
         self.measurement_s = measurement_s
@@ -82,6 +87,8 @@ class Recorder:
                 self._sq_ss += float(np.dot(e[ss], e[ss]))
                 self._n_ss += int(np.count_nonzero(ss))
                 self.last_tick = rows[-1]
+                if self.stall is not None:
+                    self._check_stall(rows)
             if len(events):
                 self._write_events(events)
             now = time.monotonic()
@@ -89,6 +96,55 @@ class Recorder:
                 self.writer.flush()
                 self._last_flush = now
             return len(rows)
+
+    def _check_stall(self, rows: np.ndarray) -> None:
+        """A fault at the first tick beyond each stall limit (each kind once per run)."""
+        lim = self.stall
+        assert lim is not None
+        t = rows["t"]
+        found: list[tuple[float, str, str]] = []
+        if "stall_missed_ticks" not in self._stalls_seen and self.missed > lim.max_missed_ticks:
+            # the tick at which the count passed the limit
+            before = self.missed - int(np.count_nonzero(rows["timing/missed"]))
+            idx = np.flatnonzero(rows["timing/missed"])[lim.max_missed_ticks - before]
+            found.append(
+                (
+                    float(t[idx]),
+                    "stall_missed_ticks",
+                    f"more than {lim.max_missed_ticks} ticks not served in real time",
+                )
+            )
+        wake = rows["timing/wake_ns"].astype(np.int64)
+        prev = self._prev_wake_ns
+        self._prev_wake_ns = int(wake[-1])
+        if "stall_gap" not in self._stalls_seen:
+            gaps = np.diff(wake, prepend=wake[0] if prev is None else prev) * 1e-9
+            over = np.flatnonzero(gaps > lim.max_gap_s)
+            if over.size:
+                i = int(over[0])
+                found.append(
+                    (
+                        float(t[i]),
+                        "stall_gap",
+                        f"no tick for {gaps[i]:.3f} s (limit {lim.max_gap_s:g} s)",
+                    )
+                )
+        if "stall_input_age" not in self._stalls_seen:
+            age = rows["input/age_s"]
+            bad = np.flatnonzero((rows["input/valid"] != 0) & (age > lim.max_input_age_s))
+            if bad.size:
+                i = int(bad[0])
+                found.append(
+                    (
+                        float(t[i]),
+                        "stall_input_age",
+                        f"stick sample {age[i]:.3f} s old (limit {lim.max_input_age_s:g} s)",
+                    )
+                )
+        if found:
+            found.sort()
+            self._stalls_seen.update(k for _t, k, _d in found)
+            self.add_faults([f[0] for f in found], [f[1] for f in found], [f[2] for f in found])
 
     def _write_events(self, ev: np.ndarray) -> None:
         w = self.writer
