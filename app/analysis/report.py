@@ -6,7 +6,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from app.analysis.summary import (
 from app.analysis.sweep import SWEEP_COLUMNS, best_n, sweep_table
 from app.errors import UserError
 from app.record.hdf5 import read_record
+from app.record.lock import locked_by
 
 __all__ = ["AnalysisOutput", "analyze", "seed_inconsistencies", "write_report"]
 
@@ -75,6 +76,8 @@ class AnalysisOutput:
     counts: dict[str, int]
     analyses: list[RunAnalysis]
     seconds: float
+    #: files found in a folder that could not be analysed, with the reason
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
 
 
 def analyze(
@@ -84,6 +87,7 @@ def analyze(
     *,
     plots: bool = True,
     definitions_source: str = "",
+    strict: bool = False,
 ) -> AnalysisOutput:
     """Analyse records and write the report directory.
 
@@ -98,6 +102,10 @@ def analyze(
         Write the PNG figures.
     definitions_source : str
         Where the definitions came from, for the report.
+    strict : bool
+        A file found in a folder that cannot be analysed is an error; by default it is
+        skipped and named with its reason (``AnalysisOutput.skipped``, report.md).
+        A record named in ``paths`` is always an error when it cannot be read.
 
     Returns
     -------
@@ -113,7 +121,19 @@ def analyze(
     if not records:
         where = ", ".join(str(p) for p in paths)
         raise UserError(f"{where}: no run records (*.h5) found")
-    analyses = analyse_records(records, definitions)
+    named = {Path(p) for p in paths if Path(p).is_file()}
+    skipped: list[tuple[Path, str]] = []
+    analyses = analyse_records(records, definitions, skipped, lambda p: p not in named)
+    if skipped and strict:
+        first, why = skipped[0]
+        raise UserError(
+            f"--strict: {len(skipped)} file(s) cannot be analysed; first {first}: {why}"
+        )
+    if not analyses:
+        raise UserError(
+            f"{', '.join(str(p) for p in paths)}: no readable run records "
+            f"({len(skipped)} skipped; first {skipped[0][0]}: {skipped[0][1]})"
+        )
     rows = [an.row for an in analyses]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,6 +156,7 @@ def analyze(
         out / "variances.csv", ("display", "G", "runs", "var_e", "var_de"), variances
     )
     counts = exclusion_counts(rows, len(partials))
+    counts["skipped"] = len(skipped)
     figures: dict[str, Path] = {}
     if plots:
         figures = _write_figures(analyses, sweep, definitions, out)
@@ -147,6 +168,7 @@ def analyze(
         definitions_source=definitions_source,
         counts=counts,
         partials=partials,
+        skipped=skipped,
         summary=t9,
         lags=lags,
         best=best,
@@ -154,7 +176,12 @@ def analyze(
         variances=variances,
         figures=figures,
     )
-    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start)
+    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start, skipped)
+
+
+def _busy_note(partial: Path) -> str:
+    pid = locked_by(partial)
+    return "" if pid is None else f" (recording in progress by pid {pid})"
 
 
 def _example_run(analyses: Sequence[RunAnalysis]) -> RunAnalysis | None:
@@ -310,6 +337,7 @@ def write_report(
     rmse: Sequence[dict[str, Any]],
     variances: Sequence[dict[str, Any]],
     figures: dict[str, Path],
+    skipped: Sequence[tuple[Path, str]] = (),
 ) -> Path:
     """Write report.md from the computed tables."""
     from app import __version__
@@ -373,9 +401,13 @@ def write_report(
     if partials:
         add("Partial files (recover them with `trackexp recover` to include them):\n")
         add(
-            "\n".join(f"- `{p}`" for p in partials[:20]) + ("\n- ..." if len(partials) > 20 else "")
+            "\n".join(f"- `{p}`{_busy_note(p)}" for p in partials[:20])
+            + ("\n- ..." if len(partials) > 20 else "")
         )
         add("")
+    if skipped:
+        add(f"Skipped files ({len(skipped)}; not analysed, with the reason):\n")
+        add("\n".join(f"- `{p}`: {why}" for p, why in skipped) + "\n")
 
     add("## Accuracy (the seed's Table 9 form)\n")
     add(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,9 +20,10 @@ from app.analysis.detection import (
     detect_run,
     first_crossing_times,
 )
-from app.errors import UserError
+from app.errors import RecordError, UserError
 from app.record.hdf5 import RunRecord, read_record
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.validate import unusable_reason
 
 __all__ = [
     "RUN_COLUMNS",
@@ -265,13 +266,31 @@ ANALYSIS_DATASETS = ("t", "e", "events/button_press_t")
 
 
 def analyse_records(
-    records: Iterable[RunRecord | str | os.PathLike[str]], definitions: Definitions
+    records: Iterable[RunRecord | str | os.PathLike[str]],
+    definitions: Definitions,
+    skipped: list[tuple[Path, str]] | None = None,
+    skip_ok: Callable[[Path], bool] = lambda _p: True,
 ) -> list[RunAnalysis]:
-    """Analyse records (objects or paths) and mark the exclusions."""
+    """Analyse records (objects or paths) and mark the exclusions.
+
+    A record that cannot be read, or holds nothing to analyse (``t`` all NaN, rate 0),
+    raises RecordError naming it; with ``skipped`` given, a path for which ``skip_ok``
+    says so is added to ``skipped`` with its reason instead.
+    """
     n_values = sweep_values(definitions)
     out = []
     for item in records:
-        rec = item if isinstance(item, RunRecord) else read_record(item, ANALYSIS_DATASETS)
+        try:
+            rec = item if isinstance(item, RunRecord) else read_record(item, ANALYSIS_DATASETS)
+            why = unusable_reason(rec.attrs, rec.data)
+            if why:
+                raise RecordError(f"{rec.path}: {why}; nothing to analyse")
+        except RecordError as exc:
+            path = item.path if isinstance(item, RunRecord) else Path(item)
+            if skipped is None or not skip_ok(path):
+                raise
+            skipped.append((path, str(exc).removeprefix(f"{path}: ")))
+            continue
         out.append(analyse_record(rec, definitions, n_values))
     mark_exclusions(out, definitions)
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,11 @@ def register(subparsers: Any) -> None:
         help="YAML mapping of analysis definitions to change (default: the seed's)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a file in a folder that cannot be analysed is an error (default: skipped, named)",
+    )
     p.set_defaults(func=run)
 
 
@@ -41,21 +47,42 @@ def run(args: argparse.Namespace) -> int:
     from app.analysis.definitions import load_definitions
     from app.analysis.report import analyze
     from app.analysis.runs import find_records
+    from app.errors import UserError
+    from app.record.folders import disk_full_message, is_disk_full, prepare_out_dir
+    from app.record.lock import locked_by
 
     definitions = load_definitions(args.definitions)
-    find_records(args.paths)  # a missing path fails before anything is written
-    result = analyze(
-        args.paths,
-        args.out,
-        definitions,
-        plots=not args.no_plots,
-        definitions_source=str(args.definitions) if args.definitions else "",
-    )
+    _records, partials = find_records(args.paths)  # a missing path fails before anything is written
+    for p in partials:
+        pid = locked_by(p)
+        if pid is not None:
+            print(f"note: {p}: recording in progress by pid {pid} (not read)", file=sys.stderr)
+    out = prepare_out_dir(args.out)
+    before = {p.name for p in out.iterdir()}
+    try:
+        result = analyze(
+            args.paths,
+            out,
+            definitions,
+            plots=not args.no_plots,
+            definitions_source=str(args.definitions) if args.definitions else "",
+            strict=args.strict,
+        )
+    except (OSError, RuntimeError) as exc:
+        if not is_disk_full(exc):
+            raise
+        for p in out.iterdir():  # what this run began to write is incomplete: never leave it
+            if p.name not in before and p.is_file():
+                p.unlink()
+        raise UserError(disk_full_message(out, "the report")) from None
+    for path, why in result.skipped:
+        print(f"skipped {path}: {why}", file=sys.stderr)
     c = result.counts
     print(
         f"analysed {c['records']} records ({c['included']} included, {c['excluded']} excluded: "
         f"{c['training']} training, {c['incomplete']} incomplete, {c['invalid']} invalid, "
-        f"{c['superseded']} superseded; {c['partial_files']} .h5.partial not read) "
+        f"{c['superseded']} superseded; {c['partial_files']} .h5.partial not read"
+        f"{'; ' + str(c['skipped']) + ' skipped' if c.get('skipped') else ''}) "
         f"in {result.seconds:.1f} s"
     )
     print(f"report: {result.files['report']}")
