@@ -28,8 +28,10 @@ from app.loop.process import LoopProcess
 from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler, TimingStats
+from app.record.folders import prepare_out_dir
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.lock import lock_name, reserve_record
 from app.run.build import (
     build_device,
     build_forcing,
@@ -86,7 +88,7 @@ def record_path(out_dir: Path, stem: str) -> Path:
     for n in range(1, 10_000):
         name = stem if n == 1 else f"{stem}_{n}"
         final = out_dir / f"{name}{FINAL_SUFFIX}"
-        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final))
+        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final), lock_name(final))
         if not any(p.exists() for p in taken):
             return final
     raise UserError(f"{out_dir}: too many records named {stem}*")
@@ -150,8 +152,12 @@ def _disk_full(final: Path) -> UserError:
     )
 
 
+def _fault_word(kind: str) -> str:
+    return "loop stall" if kind.startswith("stall_") else "input fault"
+
+
 def _show_fault(t: float, kind: str, detail: str) -> None:
-    print(f"  input fault at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
+    print(f"  {_fault_word(kind)} at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
 
 
 def _recorder(
@@ -164,6 +170,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        stall=lab.stall_limits,
     )
 
 
@@ -221,14 +228,20 @@ def execute_run(
         build_forcing(exp, plan.realization, plan.run_in_s)
     except ValueError as exc:
         raise UserError(f"run {plan.case} realization {plan.realization}: {exc}") from None
-    out_dir.mkdir(parents=True, exist_ok=True)
-    final = record_path(out_dir, stem or plan.file_stem())
-    attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
-    if presenter is not None:
-        attrs |= presenter.screen.attrs()
-    if opts.fast:
-        return _run_fast(plan, exp, lab, final, attrs, opts, presenter)
-    return _run_realtime(plan, exp, lab, final, attrs, opts, presenter)
+    prepare_out_dir(out_dir)
+    # the name is reserved (and locked) until the record has its final name: no other run
+    # takes it, and no recover / resume touches the partial while this run writes it
+    name_lock = reserve_record(out_dir, stem or plan.file_stem())
+    try:
+        final = name_lock.final
+        attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
+        if presenter is not None:
+            attrs |= presenter.screen.attrs()
+        if opts.fast:
+            return _run_fast(plan, exp, lab, final, attrs, opts, presenter)
+        return _run_realtime(plan, exp, lab, final, attrs, opts, presenter)
+    finally:
+        name_lock.release()
 
 
 def _ring_capacity(lab: LabConfig, seconds: float) -> int:
@@ -269,7 +282,7 @@ def _finish(
     reason = ""
     if input_faults:
         first = input_faults[0]
-        reason = f"input fault at t={first[0]:.3f} s: {first[1]} ({first[2]})"
+        reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
     final_attrs.update(
         complete=complete,
