@@ -294,6 +294,8 @@ def test_repeat_and_skip_are_recorded(tmp_path: Path, capsys: pytest.CaptureFixt
         assert read_record(folder / name).attrs["complete"] is True
     assert prompts[1].last_run is p1 and prompts[3].next_run is None  # end of pursuit
     assert prompts[4].next_run is c1 and prompts[4].last_run is None
+    assert lines[0] == "warning: no training on the pursuit display in this session"
+    lines = [ln for ln in lines if not ln.startswith("warning:")]
     assert "try 2" in lines[1] and "skipped" in lines[3]
 
     # resume (without --experiment: the session's own): the skipped run stays skipped, the

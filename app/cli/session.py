@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +41,21 @@ def add_session_args(p: argparse.ArgumentParser) -> None:
         help="seed of run-ins and simulated pilot (new session: default 0; resume: must match)",
     )
     p.add_argument("--resume", action="store_true", help="refuse unless the session folder exists")
+    p.add_argument(
+        "--info",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="participant information for session.json, e.g. age=31 handedness=right "
+        "(repeatable; asked once at the terminal when none is given or stored)",
+    )
+    p.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        metavar="TEXT",
+        help="an experimenter's note for session.json, stored with the time (repeatable)",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -100,24 +117,76 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
     return experiment, exp, lab, user_sets
 
 
-def choose_decide(args: argparse.Namespace, lab: Any) -> Any:
-    """``--auto``: never wait; a window: keys on the ready screen; else the terminal."""
-    from app.session.runner import auto_decide, screen_decide, terminal_decide
+def parse_info(items: list[str]) -> dict[str, str]:
+    """``--info key=value`` items as a dict.
 
-    if args.auto:
-        return auto_decide
-    if lab.screen.mode in ("window", "fullscreen"):
-        return screen_decide
-    return terminal_decide()
+    Raises
+    ------
+    UserError
+        An item without ``=`` or with an empty key.
+    """
+    from app.errors import UserError
+
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--info {item!r}: expected KEY=VALUE, e.g. --info age=31")
+        out[key.strip()] = value.strip()
+    return out
+
+
+@contextmanager
+def experimenter_view(args: argparse.Namespace, lab: Any) -> Iterator[Any]:
+    """The terminal view and, unless ``--auto``, the terminal's keys (read in a thread).
+
+    On a TTY the keys count at once (cbreak mode); on a pipe, one answer per line -- but
+    only without a participant window (a script feeding a window session owns no keys).
+    """
+    import sys
+
+    from app.session.keys import TerminalKeys
+    from app.session.view import ExperimenterView
+
+    window = lab.screen.mode in ("window", "fullscreen")
+    keys = None
+    if not args.auto and (sys.stdin.isatty() or not window):
+        keys = TerminalKeys(sys.stdin).start()
+    try:
+        yield ExperimenterView(keys=keys)
+    finally:
+        if keys is not None:
+            keys.stop()
+
+
+def store_info_and_notes(
+    args: argparse.Namespace, folder: Path, manifest: Any, view: Any, ask: bool
+) -> None:
+    """``--info`` / ``--note`` into the manifest; ask for the information once if none."""
+    import sys
+
+    from app.session import manifest as mf
+    from app.session.view import ask_info
+
+    info = parse_info(args.info)
+    if not info and not manifest.participant_info and ask and sys.stdin.isatty():
+        info = ask_info(lambda q: view.console.input(q))
+    changed = False
+    if info:
+        manifest.participant_info.update(info)
+        changed = True
+    for text in args.note:
+        manifest.experimenter_notes.append(f"{mf.now_utc()} {text}")
+        changed = True
+    if changed:
+        mf.write_manifest(folder, manifest)
+        shown = ", ".join(f"{k}={v}" for k, v in manifest.participant_info.items()) or "none"
+        view.say(f"participant information: {shown}; {len(manifest.experimenter_notes)} notes")
 
 
 def run(args: argparse.Namespace) -> int:
-    from functools import partial
-
-    from app.cli.common import open_presenter
     from app.errors import UserError
-    from app.run.execute import RunOptions
-    from app.session.runner import open_session, run_session
+    from app.session.runner import open_session
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     displays = None
@@ -131,32 +200,58 @@ def run(args: argparse.Namespace) -> int:
             )
     if args.max_runs is not None and args.max_runs < 1:
         raise UserError(f"--max-runs {args.max_runs}: expected >= 1")
-    folder, manifest, created = open_session(
-        args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
-        require_existing=args.resume,
-    )  # fmt: skip
+    with experimenter_view(args, lab) as view:
+        folder, manifest, created = open_session(
+            args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
+            require_existing=args.resume, echo=view.say,
+        )  # fmt: skip
+        return _run_in_view(args, lab, exp, folder, manifest, created, displays, view)
+
+
+def _run_in_view(
+    args: argparse.Namespace,
+    lab: Any,
+    exp: Any,
+    folder: Path,
+    manifest: Any,
+    created: bool,
+    displays: list[str] | None,
+    view: Any,
+) -> int:
+    from functools import partial
+
+    from app.cli.common import open_presenter
+    from app.run.execute import RunOptions
+    from app.session.runner import run_session
+
+    store_info_and_notes(args, folder, manifest, view, ask=not args.auto)
     todo = [r for r in manifest.runs if not r.done]
-    print(
-        f"{'new session' if created else 'resuming session'} {manifest.session_id} in {folder}: "
+    # a folder made by `train` alone is still a new session: no measurement run tried yet
+    new = created or not any(r.attempts or r.skipped for r in manifest.runs)
+    trained = len(manifest.training)
+    view.say(
+        f"{'new session' if new else 'resuming session'} {manifest.session_id} in {folder}: "
         f"participant {manifest.participant}, display order {', '.join(manifest.display_order)}, "
         f"{len(manifest.runs) - len(todo)} of {len(manifest.runs)} runs done"
+        + (f", {trained} training runs" if trained else "")
     )
     if displays and displays != manifest.display_order[: len(displays)]:
-        print(
+        view.say(
             f"note: display order {', '.join(displays)} is not the participant's counterbalanced order"
         )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
+    window = lab.screen.mode in ("window", "fullscreen")
+    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch)
     outcome = run_session(
-        folder, manifest, exp, lab, opts, choose_decide(args, lab), partial(open_presenter, lab),
-        displays=displays, max_runs=args.max_runs,
+        folder, manifest, exp, lab, opts, view.decide(args.auto, window),
+        partial(open_presenter, lab), displays=displays, max_runs=args.max_runs, echo=view.say,
     )  # fmt: skip
     counts: dict[str, int] = {}
     for r in manifest.runs:
         r.refresh()
         counts[r.status] = counts.get(r.status, 0) + 1
     summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-    print(
+    view.say(
         f"session {outcome.state} after {outcome.attempts} runs in {outcome.elapsed_s:.1f} s: {summary}"
     )
-    print(folder)
+    view.say(str(folder))
     return 0 if outcome.state in ("finished", "quit", "limit") else 1

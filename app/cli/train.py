@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli.common import open_presenter
-    from app.cli.session import choose_decide, load_session_configs
+    from app.cli.session import experimenter_view, load_session_configs, store_info_and_notes
     from app.errors import UserError
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_training
@@ -90,22 +90,26 @@ def run(args: argparse.Namespace) -> int:
         runs = 5
     if (runs is not None and runs < 1) or args.max_runs < 1:
         raise UserError("--runs and --max-runs: expected >= 1")
-    folder, manifest, created = open_session(
-        args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
-        require_existing=args.resume,
-    )  # fmt: skip
-    before = sum(1 for t in manifest.training if t.display == args.display)
-    print(
-        f"training {args.display} in {'new session' if created else 'session'} "
-        f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
-    )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
-    with open_presenter(lab, args.display) as presenter:
-        done, stability = run_training(
-            folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,
-            runs=runs, max_runs=args.max_runs, until_stable=args.until_stable, criterion=crit,
-            decide=choose_decide(args, lab), presenter=presenter,
+    with experimenter_view(args, lab) as view:
+        folder, manifest, created = open_session(
+            args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
+            require_existing=args.resume, echo=view.say,
         )  # fmt: skip
-    print(f"{done} training runs; {stability.summary(crit)}")
-    print(folder)
+        store_info_and_notes(args, folder, manifest, view, ask=not args.auto)
+        before = sum(1 for t in manifest.training if t.display == args.display)
+        view.say(
+            f"training {args.display} in {'new session' if created else 'session'} "
+            f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
+        )
+        window = lab.screen.mode in ("window", "fullscreen")
+        opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch)
+        with open_presenter(lab, args.display) as presenter:
+            done, stability = run_training(
+                folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,
+                runs=runs, max_runs=args.max_runs, until_stable=args.until_stable,
+                criterion=crit, decide=view.decide(args.auto, window), presenter=presenter,
+                echo=view.say,
+            )  # fmt: skip
+        view.say(f"{done} training runs; {stability.summary(crit)}")
+        view.say(str(folder))
     return 0

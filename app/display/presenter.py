@@ -29,7 +29,9 @@ __all__ = ["DEFAULT_READY_TEXT", "FrameLog", "Presenter", "StateSource"]
 #: ``source()`` returns the newest ``(tick, t, ft_deg, y_deg, input_recv_ns)`` or None
 StateSource = Callable[[], tuple[int, float, float, float, int] | None]
 
-DEFAULT_READY_TEXT = "Ready\npress space or Enter to start"
+#: the participant's ready screen: neutral, no keys, no condition (the experimenter's
+#: terminal says those)
+DEFAULT_READY_TEXT = "Ready"
 _STOP_WORDS = frozenset({"abort", "quit"})
 _NS = 1_000_000_000
 
@@ -118,7 +120,10 @@ class Presenter:
         self.paced = (not screen.vsync_paced) if paced is None else paced
         self._clock_ns = clock_ns
         self._sleep_s = sleep_s
-        self._poll_extra = poll_extra
+        #: more words per frame (terminal keys); settable between runs
+        self.poll_extra = poll_extra
+        #: dropped frames of the current run so far (the experimenter's live status)
+        self.live_dropped = 0
         self._period_ns = round(_NS / screen.refresh_hz)
         self._lead_ns = min(render_lead_ns, self._period_ns // 2)
         self._last_score: tuple[float, tuple[str, ...]] | None = None
@@ -127,8 +132,8 @@ class Presenter:
 
     def _poll(self) -> list[str]:
         words = self.screen.poll()
-        if self._poll_extra is not None:
-            words.extend(self._poll_extra())
+        if self.poll_extra is not None:
+            words.extend(self.poll_extra())
         return words
 
     def _wait_until(self, deadline_ns: int) -> None:
@@ -260,6 +265,8 @@ class Presenter:
         stop = ""
         surface = self.screen.surface
         deadline = self._clock_ns()
+        self.live_dropped = 0
+        late_ns = round(1.2 * self._period_ns)  # frames.frame_stats' default drop factor
         while True:
             words = self._poll()
             hit = [w for w in words if w in _STOP_WORDS]
@@ -280,6 +287,8 @@ class Presenter:
             if self.paced:
                 self._wait_until(deadline)
             flips.append(self.screen.flip())
+            if len(flips) > 1 and flips[-1] - flips[-2] > late_ns:
+                self.live_dropped += 1
             ticks.append(int(tick))
             recvs.append(int(recv))
             if self.paced:

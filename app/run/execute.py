@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -49,6 +49,13 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: ``watch(recorder, presenter)``: a context manager around the recording, for a live
+    #: view of the recorder's running totals (the session's terminal view); None: nothing
+    watch: Callable[[Recorder, Any], AbstractContextManager[Any]] | None = None
+
+
+def _watching(opts: RunOptions, rec: Recorder, presenter: Any) -> AbstractContextManager[Any]:
+    return opts.watch(rec, presenter) if opts.watch is not None else nullcontext()
 
 
 @dataclass
@@ -357,6 +364,7 @@ def _run_fast(
             with (
                 _stop_on_signals(lambda: ring.header.__setitem__(H_STOP, 1)) as caught,
                 gc_paused(collect=False),
+                _watching(opts, rec, presenter),
             ):
                 run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
                 rec.drain()
@@ -431,7 +439,11 @@ def _run_realtime(
         stop_word = ""
         frame_log = None
         # the main process renders and records: a full collection here would drop frames
-        with _stop_on_signals(lp.stop) as caught, gc_paused(disable=False):
+        with (
+            _stop_on_signals(lp.stop) as caught,
+            gc_paused(disable=False),
+            _watching(opts, rec, presenter),
+        ):
             lp.go()
             if presenter is not None:
 

@@ -222,6 +222,11 @@ class Manifest:
     training : list of TrainingEntry
     notes : list of str
         Recovered files, refusals overridden ... one line each, with a time.
+    participant_info : dict of str to str
+        Free key/value fields about the participant (age, handedness ...), from
+        ``--info key=value`` or asked once at the terminal.
+    experimenter_notes : list of str
+        The experimenter's own notes (``--note``), one line each, with a time.
     """
 
     session_id: str
@@ -240,6 +245,8 @@ class Manifest:
     runs: list[RunEntry] = field(default_factory=list)
     training: list[TrainingEntry] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    participant_info: dict[str, str] = field(default_factory=dict)
+    experimenter_notes: list[str] = field(default_factory=list)
     format: str = FORMAT
 
     def note(self, text: str) -> None:

@@ -7,7 +7,14 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-__all__ = ["ProgressInfo", "format_duration", "format_faults", "format_progress", "remaining_s"]
+__all__ = [
+    "ProgressInfo",
+    "SessionProgress",
+    "format_duration",
+    "format_faults",
+    "format_progress",
+    "remaining_s",
+]
 
 
 @dataclass(frozen=True)
@@ -111,7 +118,10 @@ def format_progress(info: ProgressInfo) -> str:
 
 
 def remaining_s(elapsed_s: float, runs_done: int, runs_left: int) -> float:
-    """Time left at the pace so far (waiting between runs included); NaN before the first run.
+    """Time left at the pace so far; NaN before the first run.
+
+    ``elapsed_s`` is whatever time the estimate should extrapolate: the session passes the
+    time spent *inside* runs, so that a long pause between runs does not inflate the ETA.
 
     Examples
     --------
@@ -121,3 +131,49 @@ def remaining_s(elapsed_s: float, runs_done: int, runs_left: int) -> float:
     if runs_done <= 0:
         return math.nan
     return elapsed_s / runs_done * runs_left
+
+
+@dataclass(frozen=True)
+class SessionProgress:
+    """Where the session stands, for the experimenter's progress bar.
+
+    Attributes
+    ----------
+    display : str
+        The display block being run.
+    k_display, n_display : int
+        Position of the current (or just finished) run in the display's table, and the
+        table's length ("run 3 of 40 on this display").
+    k_overall, n_overall : int
+        The same run's position among all runs of the session, and their number.
+    done_overall : int
+        Runs done (complete, invalid or skipped) over the whole session.
+    busy_s : float
+        Time spent inside runs in this call (ready waits and pauses excluded).
+    runs_timed : int
+        Runs that ``busy_s`` covers.
+    pending : int
+        Runs still to do in the displays asked for.
+    """
+
+    display: str
+    k_display: int
+    n_display: int
+    k_overall: int
+    n_overall: int
+    done_overall: int = 0
+    busy_s: float = 0.0
+    runs_timed: int = 0
+    pending: int = 0
+
+    def counter(self) -> str:
+        """``run 3 of 40 on this display, 42 of 80 overall``."""
+        return (
+            f"run {self.k_display} of {self.n_display} on this display, "
+            f"{self.k_overall} of {self.n_overall} overall"
+        )
+
+    @property
+    def eta_s(self) -> float:
+        """Time the pending runs will take at the pace of the runs so far (no waiting)."""
+        return remaining_s(self.busy_s, self.runs_timed, self.pending)

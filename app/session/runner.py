@@ -38,11 +38,13 @@ from app.run.execute import RunOptions, RunResult, execute_run, record_path
 from app.run.plan import RunPlan
 from app.session import manifest as mf
 from app.session.manifest import Attempt, Manifest, RunEntry, TrainingEntry
-from app.session.progress import ProgressInfo, format_progress, remaining_s
+from app.session.progress import ProgressInfo, SessionProgress, format_progress
 from app.session.runtable import Experiment, ExperimentDefinition, file_hashes, plan_for
 from app.session.training import Stability, StableCriterion, assess, lsq_slope, training_draw
 
 __all__ = [
+    "READY_TEXT",
+    "REST_TEXT",
     "WORDS",
     "Decide",
     "Prompt",
@@ -381,9 +383,19 @@ def reconcile(folder: Path, m: Manifest) -> list[str]:
 # --------------------------------------------------------------------------- deciding
 
 
+#: what the participant sees between runs: nothing about the design (condition, run count,
+#: keys, faults); the previous run's score stays top left on the ready screen
+READY_TEXT = "Ready"
+#: between two display blocks, and at the end of the session
+REST_TEXT = "Rest"
+
+
 @dataclass(frozen=True)
 class Prompt:
     """What the experimenter decides on between runs.
+
+    Everything here is for the experimenter's terminal; the participant's screen shows only
+    :meth:`participant_text`.
 
     Attributes
     ----------
@@ -397,6 +409,15 @@ class Prompt:
         Outcome of the last run, when worth saying (incomplete, invalid ...).
     training : bool
         A training run is next (``note`` says which); skip and quit both end training.
+    invalid_runs : tuple of RunEntry
+        At the end of a display's table: its runs whose record is invalid ("repeat" does
+        them again).
+    progress : SessionProgress, optional
+        Counters and ETA for the experimenter's progress bar.
+    last_result : str
+        One line on the last run: status, RMSE, presses, faults.
+    trend : str
+        The steady-state RMSE trend of the last run's condition.
     """
 
     next_run: RunEntry | None
@@ -404,29 +425,54 @@ class Prompt:
     n_display: int
     note: str = ""
     training: bool = False
+    invalid_runs: tuple[RunEntry, ...] = ()
+    progress: SessionProgress | None = None
+    last_result: str = ""
+    trend: str = ""
 
-    def lines(self) -> list[str]:
-        """The ready screen's / terminal's text, one item per line."""
-        out = []
-        if self.note:
-            out.append(self.note)
+    @property
+    def end_of_block(self) -> bool:
+        """No next run: the display's table is through."""
+        return self.next_run is None and not self.training
+
+    def participant_text(self) -> str:
+        """The participant's screen: a neutral "Ready", or "Rest" at the end of a block."""
+        return REST_TEXT if self.end_of_block else READY_TEXT
+
+    def keys(self) -> list[str]:
+        """The keys the experimenter has now, one item each."""
         if self.training:
-            return [*out, "space / Enter: start", "q: end training"]
-        if self.next_run is not None:
-            r = self.next_run
-            out.append(
-                f"next: run {r.index} of {self.n_display}, {r.display} {r.case} r{r.realization}"
-            )
-            out.append("space / Enter: start")
-        else:
-            out.append("end of this display's runs")
-            out.append("space / Enter: go on")
-        if self.last_run is not None:
+            return ["space / Enter: start", "q: end training"]
+        out = ["space / Enter: start" if self.next_run is not None else "space / Enter: go on"]
+        if self.next_run is None and self.invalid_runs:
+            runs = ", ".join(str(r.index) for r in self.invalid_runs)
+            out.append(f"r: repeat the invalid runs ({runs})")
+        elif self.last_run is not None:
             out.append(f"r: repeat run {self.last_run.index} ({self.last_run.case})")
         if self.next_run is not None:
             out.append(f"s: skip run {self.next_run.index}")
         out.append("q: quit (resume later)")
         return out
+
+    def lines(self) -> list[str]:
+        """The terminal's text, one item per line: note, next run, keys."""
+        out = []
+        if self.note:
+            out.append(self.note)
+        if self.training:
+            return [*out, *self.keys()]
+        if self.next_run is not None:
+            r = self.next_run
+            out.append(
+                f"next: run {r.index} of {self.n_display}, {r.display} {r.case} r{r.realization}"
+            )
+        else:
+            out.append("end of this display's runs")
+            if self.invalid_runs:
+                out.append(
+                    "invalid: " + ", ".join(f"run {r.index} ({r.case})" for r in self.invalid_runs)
+                )
+        return [*out, *self.keys()]
 
 
 #: ``decide(prompt, presenter) -> one of WORDS`` (anything else asks again)
@@ -439,11 +485,18 @@ def auto_decide(_prompt: Prompt, _presenter: Any) -> str:
 
 
 def screen_decide(prompt: Prompt, presenter: Any) -> str:
-    """Keys on the ready screen: space / Enter start, r repeat, s skip, q / Esc quit."""
+    """Keys on the ready screen: space / Enter start, r repeat, s skip, q / Esc quit.
+
+    The participant sees only :meth:`Prompt.participant_text` (and the last score); the
+    prompt's lines are for the experimenter's terminal (:mod:`app.session.view`).
+    """
     if presenter is None:
         raise UserError("no screen to wait on; use --auto or the terminal")
     word = presenter.wait_ready(
-        False, "\n".join(prompt.lines()), accept=("start", "repeat", "skip", "quit", "abort")
+        False,
+        prompt.participant_text(),
+        accept=("start", "repeat", "skip", "quit", "abort"),
+        show_last_score=not prompt.end_of_block,
     )
     return "quit" if word == "abort" else word
 
@@ -587,8 +640,43 @@ def _do_run(
     return result
 
 
-def _trend(entries: Sequence[RunEntry]) -> float:
-    return lsq_slope([r.rmse_deg for r in entries if r.done and not r.skipped])
+def _rmse_ss(entry: RunEntry) -> float:
+    for a in reversed(entry.attempts):
+        if a.status in (mf.COMPLETE, mf.INVALID) and a.rmse_ss_deg is not None:
+            return a.rmse_ss_deg
+    return math.nan
+
+
+def _trend(entries: Sequence[RunEntry], case: str) -> float:
+    """Slope of the steady-state RMSE over the runs of one condition, in table order.
+
+    Steady state (``0 <= t < steady_state_s``, before any change) and per condition: the
+    whole-window RMSE of a transition run is larger by the change itself, so a trend over
+    all runs mixes practice with the order of the conditions.
+    """
+    done = [r for r in entries if r.case == case and r.done and not r.skipped]
+    return lsq_slope([_rmse_ss(r) for r in sorted(done, key=lambda r: r.index)])
+
+
+def _trained(m: Manifest, display: str) -> bool:
+    return any(t.display == display and t.attempt.status == mf.COMPLETE for t in m.training)
+
+
+def _result_line(entry: RunEntry, result: RunResult) -> str:
+    att = entry.attempts[-1]
+    ss = f"{result.rmse_ss_deg:.3f}" if math.isfinite(result.rmse_ss_deg) else "-"
+    rmse = f"{result.rmse_deg:.3f}" if math.isfinite(result.rmse_deg) else "-"
+    presses = ", ".join(f"{t:.2f}" for t in result.presses[:3])
+    presses = f"at t = {presses} s" if presses else "none"
+    if len(result.presses) > 3:
+        presses += f" (+{len(result.presses) - 3})"
+    faults = "; ".join(f"t={t:.3f} s {k}: {d}" for t, k, d in result.faults[:2]) or "none"
+    if len(result.faults) > 2:
+        faults += f" (+{len(result.faults) - 2} more)"
+    return (
+        f"run {entry.index} {entry.display} {entry.case} r{entry.realization}: {att.status}, "
+        f"RMSE {rmse} deg (steady state {ss}), presses {presses}, faults: {faults}"
+    )
 
 
 def run_session(
@@ -632,19 +720,38 @@ def run_session(
     order = list(displays) if displays else list(m.display_order)
     t0 = clock()
     out = SessionOutcome("finished")
+    busy_s = 0.0
 
     def say(line: str) -> None:
         out.lines.append(line)
         echo(line)
 
     total = len(m.runs)
+
+    def progress(display: str, entry: RunEntry | None, n_display: int) -> SessionProgress:
+        return SessionProgress(
+            display=display,
+            k_display=entry.index if entry is not None else n_display,
+            n_display=n_display,
+            k_overall=entry.order if entry is not None else 0,
+            n_overall=total,
+            done_overall=sum(1 for r in m.runs if r.done),
+            busy_s=busy_s,
+            runs_timed=out.attempts,
+            pending=sum(1 for d in order for r in m.runs if r.display == d and not r.done),
+        )
+
     for display in order:
         entries = [r for r in m.runs if r.display == display]
         if all(r.done for r in entries):
             continue
+        if not _trained(m, display):
+            say(f"warning: no training on the {display} display in this session")
         tried = [r for r in entries if r.attempts]
         last: RunEntry | None = max(tried, key=lambda r: r.order) if tried else None
         note = ""
+        result_line = ""
+        trend_line = ""
         failures = 0
         with presenters(display) as presenter:
             while True:
@@ -654,7 +761,12 @@ def run_session(
                 if max_runs is not None and out.attempts >= max_runs:
                     out.state = "limit"
                     break
-                prompt = Prompt(nxt, last, len(entries), note)
+                invalid = tuple(r for r in entries if r.status == mf.INVALID) if nxt is None else ()
+                prompt = Prompt(
+                    nxt, last, len(entries), note, invalid_runs=invalid,
+                    progress=progress(display, nxt, len(entries)), last_result=result_line,
+                    trend=trend_line,
+                )  # fmt: skip
                 word = decide(prompt, presenter)
                 if word == "quit":
                     out.state = "quit"
@@ -669,6 +781,18 @@ def run_session(
                     say(
                         f"run {nxt.index} of {len(entries)} {display} {nxt.case} r{nxt.realization}: skipped"
                     )
+                    note = ""
+                    continue
+                if word == "repeat" and invalid:
+                    # the end of the block: every invalid run is done again, in table order
+                    for r in invalid:
+                        r.attempts[-1].status = mf.REPEATED
+                        r.refresh()
+                    m.note(
+                        f"{display}: invalid runs {', '.join(str(r.index) for r in invalid)} "
+                        "repeated at the end of the block"
+                    )
+                    mf.write_manifest(folder, m)
                     note = ""
                     continue
                 if word == "repeat" and last is not None:
@@ -688,10 +812,12 @@ def run_session(
                     note = "run not started"
                     continue
                 out.attempts += 1
+                busy_s += result.wall_s
                 last = target
                 status = target.attempts[-1].status
                 elapsed = clock() - t0
-                pending = sum(1 for d in order for r in m.runs if r.display == d and not r.done)
+                now = progress(display, target, len(entries))
+                trend = _trend(entries, target.case)
                 info = ProgressInfo(
                     k=target.index,
                     n=len(entries),
@@ -700,15 +826,21 @@ def run_session(
                     realization=target.realization,
                     status=status,
                     rmse_deg=result.rmse_deg,
-                    trend_deg_per_run=_trend(entries),
+                    trend_deg_per_run=trend,
                     elapsed_s=elapsed,
-                    remaining_s=remaining_s(elapsed, out.attempts, pending),
+                    remaining_s=now.eta_s,
                     fault_kinds=tuple(f[1] for f in result.faults),
                     attempt=len(target.attempts),
-                    overall_k=sum(1 for r in m.runs if r.done),
+                    overall_k=target.order,
                     overall_n=total,
                 )
                 say(format_progress(info))
+                result_line = _result_line(target, result)
+                trend_line = (
+                    f"steady-state RMSE trend of {target.case}: {trend:+.3f} deg/run"
+                    if math.isfinite(trend)
+                    else f"steady-state RMSE trend of {target.case}: - (fewer than 2 runs)"
+                )
                 note = (
                     ""
                     if status == mf.COMPLETE
