@@ -189,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     from app.session.runner import open_session
 
     experiment, exp, lab, user_sets = load_session_configs(args)
+    parse_info(args.info)  # a bad --info is refused before anything is created
     displays = None
     if args.displays:
         displays = [d.strip() for d in args.displays.split(",") if d.strip()]

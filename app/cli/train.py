@@ -70,13 +70,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli.common import open_presenter
-    from app.cli.session import experimenter_view, load_session_configs, store_info_and_notes
+    from app.cli.session import (
+        experimenter_view,
+        load_session_configs,
+        parse_info,
+        store_info_and_notes,
+    )
     from app.errors import UserError
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_training
     from app.session.training import StableCriterion
 
     experiment, exp, lab, user_sets = load_session_configs(args)
+    parse_info(args.info)  # a bad --info is refused before anything is created
     if args.display not in experiment.definition.displays:
         raise UserError(f"--display {args.display}: not a display of {experiment.directory}")
     try:
