@@ -20,8 +20,10 @@ False and the caller paces.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import time
+import warnings
 from collections.abc import Callable
 from types import TracebackType
 
@@ -63,6 +65,57 @@ def _refresh_rate(monitor: int, window_open: bool, nominal_hz: float) -> float:
     if 0 <= monitor < len(rates) and rates[monitor] > 0:
         return float(rates[monitor])
     return float(nominal_hz)
+
+
+def _sdl() -> ctypes.CDLL | None:
+    """The SDL2 library pygame runs on (already loaded in this process), or None."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as f:
+            paths = {line.split()[-1] for line in f if "/libSDL2-2" in line}
+    except OSError:
+        paths = set()
+    for path in sorted(paths):
+        try:
+            return ctypes.CDLL(path)
+        except OSError:
+            continue
+    return None
+
+
+def _centre_with_decoration(monitor: int) -> tuple[int, int, int, int] | None:
+    """Put the window's frame -- client area plus the window manager's decoration -- at
+    the centre of ``monitor``.
+
+    SDL centres the client area and the window manager then hangs its title bar above it,
+    so the whole window sits lower than centre by the title bar's height. Returns the
+    decoration ``(top, left, bottom, right)`` in px, or None when it cannot tell (no SDL
+    symbols, no window manager: nothing moved).
+    """
+    sdl = _sdl()
+    if sdl is None:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            win = pygame.Window.from_display_module()
+        sdl.SDL_GetWindowFromID.restype = ctypes.c_void_p
+        ptr = sdl.SDL_GetWindowFromID(ctypes.c_uint32(win.id))
+        if not ptr:
+            return None
+        border = [ctypes.c_int(0) for _ in range(4)]
+        if sdl.SDL_GetWindowBordersSize(ctypes.c_void_p(ptr), *map(ctypes.byref, border)) != 0:
+            return None
+        top, left, bottom, right = (b.value for b in border)
+        rect = (ctypes.c_int * 4)()
+        if sdl.SDL_GetDisplayBounds(ctypes.c_int(monitor), rect) != 0:
+            return None
+        dx, dy, dw, dh = rect
+        w, h = win.size
+        frame_w, frame_h = w + left + right, h + top + bottom
+        win.position = (dx + (dw - frame_w) // 2 + left, dy + (dh - frame_h) // 2 + top)
+        return top, left, bottom, right
+    except (AttributeError, OSError, pygame.error, ValueError):
+        return None
 
 
 def describe_monitors() -> list[dict[str, int | str]]:
@@ -166,6 +219,11 @@ class Screen:
         size = (geom.screen_w, geom.screen_h)
         if mode == "offscreen":
             os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        else:
+            # WM_CLASS "trackexp" (pygame's import sets the script's name, "__main__.py"):
+            # window-manager rules and `xdotool search --class trackexp` find the
+            # participant's window by it
+            os.environ["SDL_VIDEO_X11_WMCLASS"] = "trackexp"
         try:
             pygame.display.init()
         except pygame.error as exc:
@@ -221,6 +279,8 @@ class Screen:
         pygame.display.set_caption(caption)
         if mode == "fullscreen":
             pygame.mouse.set_visible(False)
+        elif pygame.display.get_driver() == "x11":
+            _centre_with_decoration(monitor)
         # The dummy driver "grants" vsync but never waits: only trust it on a real driver.
         if pygame.display.get_driver() in ("dummy", "offscreen"):
             got_vsync = False
