@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import ctypes
 import os
+import sys
 import time
 import warnings
 from collections.abc import Callable
 from types import TracebackType
+from typing import Any
 
 import pygame
 
@@ -118,6 +120,48 @@ def _centre_with_decoration(monitor: int) -> tuple[int, int, int, int] | None:
         return None
 
 
+#: the C callback handed to Xlib (kept referenced: Xlib holds only a raw pointer) and the
+#: screen it reports to. Module state because Xlib's handler is per process, not per
+#: window; there is at most one open SDL display per process.
+_XIO: dict[str, Any] = {}
+
+
+def _x_connection_lost(_display: int) -> int:
+    screen = _XIO.get("screen")
+    sys.stderr.write(
+        "trackexp: the display's X connection was lost (X server gone, or the window "
+        "killed); stopping the run\n"
+    )
+    sys.stderr.flush()
+    if screen is not None:
+        for callback in list(screen.on_lost):
+            try:
+                callback()
+            except BaseException as exc:  # Xlib exits next: report, run the others
+                sys.stderr.write(f"trackexp: while stopping after the X connection loss: {exc!r}\n")
+    sys.stderr.flush()
+    return 0  # Xlib ends the process when this returns
+
+
+def _watch_x_connection(screen: Screen) -> None:
+    """Run ``screen.on_lost`` before Xlib ends the process on a lost X connection.
+
+    Xlib's default handler prints "XIO: fatal IO error" and calls ``exit()``: no Python
+    clean-up runs, the record's disk reserve and the shared-memory ring stay behind.
+    """
+    _XIO["screen"] = screen
+    if "handler" in _XIO:
+        return
+    try:
+        x11 = ctypes.CDLL("libX11.so.6")
+    except OSError:
+        return
+    handler = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)(_x_connection_lost)
+    x11.XSetIOErrorHandler.restype = ctypes.c_void_p
+    x11.XSetIOErrorHandler(handler)
+    _XIO["handler"] = handler
+
+
 def describe_monitors() -> list[dict[str, int | str]]:
     """The monitors SDL sees: index, desktop size and refresh rate (0 = unknown).
 
@@ -176,6 +220,8 @@ class Screen:
         self.monitor = monitor
         self._clock_ns = clock_ns
         self._open = True
+        #: called (in order) when the X connection is lost, just before the process ends
+        self.on_lost: list[Callable[[], None]] = []
 
     @classmethod
     def open(
@@ -285,7 +331,10 @@ class Screen:
         if pygame.display.get_driver() in ("dummy", "offscreen"):
             got_vsync = False
         hz = _refresh_rate(monitor, True, nominal_hz)
-        return cls(mode, geom, surface, hz, got_vsync, monitor, clock_ns)
+        screen = cls(mode, geom, surface, hz, got_vsync, monitor, clock_ns)
+        if pygame.display.get_driver() == "x11":
+            _watch_x_connection(screen)
+        return screen
 
     @property
     def surface(self) -> pygame.Surface:
@@ -339,6 +388,8 @@ class Screen:
         """Close the window and shut the display module down (idempotent)."""
         if self._open:
             self._open = False
+            if _XIO.get("screen") is self:
+                _XIO.pop("screen")
             if self.mode == "fullscreen" and pygame.display.get_init():
                 pygame.mouse.set_visible(True)
             pygame.display.quit()

@@ -398,6 +398,39 @@ def _run_fast(
         device.stop()
 
 
+@contextmanager
+def _on_display_lost(
+    presenter: Any | None, lp: Any, thread: RecorderThread, writer: RecordWriter, ring: StateRing
+) -> Iterator[None]:
+    """If the display's X connection dies, stop the loop and leave a clean partial record.
+
+    The process ends right after (Xlib's rule); what is recorded stays in the ``.partial``
+    for ``trackexp recover`` or session resume, the ring is unlinked.
+    """
+    callbacks = getattr(getattr(presenter, "screen", None), "on_lost", None)
+    if callbacks is None:
+        yield
+        return
+
+    def lost() -> None:
+        lp.stop()
+        thread.stop()
+        _abandon(writer)
+        ring.close(unlink=True)
+        print(
+            f"trackexp: the record so far is kept in {writer.partial}; "
+            "`trackexp recover` it (a session resume does it too)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    callbacks.append(lost)
+    try:
+        yield
+    finally:
+        callbacks.remove(lost)
+
+
 def _run_realtime(
     plan: RunPlan,
     exp: ExperimentConfig,
@@ -443,6 +476,7 @@ def _run_realtime(
             _stop_on_signals(lp.stop) as caught,
             gc_paused(disable=False),
             _watching(opts, rec, presenter),
+            _on_display_lost(presenter, lp, thread, writer, ring),
         ):
             lp.go()
             if presenter is not None:
