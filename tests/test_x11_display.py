@@ -44,12 +44,13 @@ def read_xwd(data: bytes) -> np.ndarray:
     hdr = struct.unpack(">25I", data[:100])
     header_size, version, fmt, _depth, width, height = hdr[:6]
     byte_order, bpp, bpl, ncolors = hdr[7], hdr[11], hdr[12], hdr[19]
-    assert version == 7 and fmt == 2 and bpp == 32, f"unexpected xwd format {hdr[:13]}"
+    assert version == 7 and fmt == 2 and bpp in (24, 32), f"unexpected xwd format {hdr[:13]}"
     offset = header_size + 12 * ncolors
     raw = np.frombuffer(data, np.uint8, count=height * bpl, offset=offset).reshape(height, bpl)
-    px = raw[:, : width * 4].reshape(height, width, 4)
-    # 0 = LSBFirst: a pixel 0x00RRGGBB is stored B, G, R, 0
-    order = [2, 1, 0] if byte_order == 0 else [1, 2, 3]
+    n = bpp // 8  # Xvfb's depth 24 comes packed, 3 bytes a pixel, lines padded to bpl
+    px = raw[:, : width * n].reshape(height, width, n)
+    # 0 = LSBFirst: a pixel 0x(00)RRGGBB is stored B, G, R(, 0)
+    order = [2, 1, 0] if byte_order == 0 else [n - 3, n - 2, n - 1]
     return np.ascontiguousarray(px[:, :, order])
 
 
@@ -153,6 +154,16 @@ def shots_during_run(xs: XServer, partial: Path, n: int = 4) -> list[np.ndarray]
     return shots
 
 
+def wait_picture(xs: XServer, area: Rect, ok, timeout: float = 30.0) -> np.ndarray:
+    """The window's area once ``ok(picture)`` holds (the first frames may not be drawn yet)."""
+    end = time.monotonic() + timeout
+    while True:
+        img = _crop(screenshot(xs), area)
+        if ok(img) or time.monotonic() > end:
+            return img
+        time.sleep(0.2)
+
+
 def frame_rects(rec, display: str, geom: DisplayGeometry) -> set[tuple[Rect, Rect]]:
     """Target and follower of every frame the record says was shown."""
     ticks = np.asarray(rec["frames/tick"])
@@ -204,9 +215,14 @@ def test_window_centred_real_keys_and_the_squares_where_the_record_says(
         frame_w, frame_h = client.w + left + right, client.h + top + bottom
         assert abs((client.x - left) - (xserver.width - frame_w) // 2) <= 1
         assert abs((client.y - top) - (xserver.height - frame_h) // 2) <= 1
-        # the ready screen: text, no squares, nothing outside the window's area
-        ready = _crop(screenshot(xserver), client)
-        assert bbox(ready, WHITE) is not None and bbox(ready, GREEN) is None
+        # the ready screen (once drawn): the background, the word "Ready" in the middle
+        # in the text colour, no green follower
+        ink = tuple(geom.text_color)
+        ready = wait_picture(xserver, client, lambda img: bbox(img, ink) is not None)
+        text = bbox(ready, ink)
+        assert text is not None and bbox(ready, GREEN) is None
+        assert abs((text.x + text.w / 2) - 200) <= 2 and abs((text.y + text.h / 2) - 150) <= 2
+        assert text.w < 100  # one short word, not the old lines of the design
         assert not proc.poll()
         # a real key press (XTEST) on the focused window starts the run
         xserver.run("xdotool", "windowactivate", "--sync", wid, check=False)
@@ -249,10 +265,12 @@ def test_fullscreen_pursuit_squares_and_esc_keeps_the_record(
     proc = start_app(xserver, *run_args(tmp_path, "pursuit", "fullscreen", "--auto", *long,
                                         sets=sets))  # fmt: skip
     try:
-        wid = find_window(xserver, proc)
+        find_window(xserver, proc)
         partial = wait_path(tmp_path, "*.h5.partial", proc)
         time.sleep(1.0)  # past the first frames
         shots = shots_during_run(xserver, partial, 3)
+        # SDL may replace the window when it goes full screen: look it up again
+        wid = find_window(xserver, proc)
         assert client_rect(xserver, wid) == Rect(0, 0, 640, 480)  # the whole screen
         xserver.run("xdotool", "windowfocus", "--sync", wid, check=False)
         xserver.run("xdotool", "key", "Escape")
@@ -293,6 +311,7 @@ def test_closing_the_window_through_the_window_manager_keeps_the_record(
     try:
         wid = find_window(xserver, proc)
         wait_path(tmp_path, "*.h5.partial", proc)
+        time.sleep(1.5)  # some of the run recorded
         # the window manager's own close (Alt+F4 in openbox / fluxbox): WM_DELETE_WINDOW
         xserver.run("xdotool", "windowactivate", "--sync", wid, check=False)
         xserver.run("xdotool", "key", "alt+F4")
