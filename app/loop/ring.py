@@ -31,6 +31,7 @@ __all__ = [
     "TICK_DTYPE",
     "RingOverrun",
     "StateRing",
+    "remove_orphan_rings",
 ]
 
 TICK_DTYPE = np.dtype([(name, dt) for name, dt in TICK_DATASETS.items()])
@@ -59,10 +60,15 @@ _SHM_PREFIX = "trackexp_"
 _SHM_DIR = Path("/dev/shm")
 
 
-def _remove_orphans() -> None:
-    """Unlink rings left by a process that was killed (its pid is in the name)."""
+def remove_orphan_rings() -> list[Path]:
+    """Unlink rings left by a process that was killed (its pid is in the name).
+
+    Called on purpose by whoever starts a real-time run (never as a side effect
+    of :meth:`StateRing.create`). Returns the blocks it removed.
+    """
+    removed: list[Path] = []
     if not _SHM_DIR.is_dir():
-        return
+        return removed
     for f in _SHM_DIR.glob(f"{_SHM_PREFIX}*"):
         try:
             pid = int(f.name[len(_SHM_PREFIX) :].split("_", 1)[0])
@@ -72,8 +78,10 @@ def _remove_orphans() -> None:
             os.kill(pid, 0)
         except ProcessLookupError:
             f.unlink(missing_ok=True)
+            removed.append(f)
         except PermissionError:
             pass
+    return removed
 
 
 class RingOverrun(RuntimeError):
@@ -101,7 +109,9 @@ class StateRing:
     (shared memory between the loop process and the main process).
     """
 
-    def __init__(self, buf: memoryview, layout: RingLayout, shm: object | None = None) -> None:
+    def __init__(
+        self, buf: memoryview, layout: RingLayout, shm: shared_memory.SharedMemory | None = None
+    ) -> None:
         self.layout = layout
         self._shm = shm
         self.header = np.ndarray((_HEADER_SLOTS,), dtype=np.int64, buffer=buf, offset=0)
@@ -112,7 +122,7 @@ class StateRing:
             (layout.event_capacity,), dtype=EVENT_DTYPE, buffer=buf, offset=off
         )
         # per-field views: assigning a scalar into a column is cheaper than into a row
-        self.cols = {name: self.ticks[name] for name in TICK_DTYPE.names}
+        self.cols = {name: self.ticks[name] for name in TICK_DATASETS}
         self._tick_read = 0
         self._event_read = 0
 
@@ -125,9 +135,9 @@ class StateRing:
     @classmethod
     def create(cls, tick_capacity: int, event_capacity: int = 4096) -> StateRing:
         layout = RingLayout(tick_capacity, event_capacity)
-        _remove_orphans()
         name = f"{_SHM_PREFIX}{os.getpid()}_{secrets.token_hex(4)}"
         shm = shared_memory.SharedMemory(name=name, create=True, size=layout.nbytes)
+        assert shm.buf is not None  # None only after close()
         ring = cls(shm.buf, layout, shm)
         ring.header[:] = 0
         return ring
@@ -137,6 +147,7 @@ class StateRing:
         # the creating process owns the block and unlinks it; a spawned child shares
         # its parent's resource tracker, so attaching registers nothing new
         shm = shared_memory.SharedMemory(name=name)
+        assert shm.buf is not None  # None only after close()
         return cls(shm.buf, RingLayout(tick_capacity, event_capacity), shm)
 
     @property
@@ -147,12 +158,13 @@ class StateRing:
         if self._shm is None:
             return
         # numpy views must go before the buffer can be released
+        # (a closed ring has no arrays; using one afterwards is a bug, and fails loudly)
         self.header = self.ticks = self.events = None  # type: ignore[assignment]
         self.cols = {}
         shm, self._shm = self._shm, None
-        shm.close()  # type: ignore[attr-defined]
+        shm.close()
         if unlink:
-            shm.unlink()  # type: ignore[attr-defined]
+            shm.unlink()
 
     # -- writer side (the loop) --------------------------------------------------------
     def slot(self, k: int) -> int:
@@ -192,7 +204,8 @@ class StateRing:
         n = int(self.header[H_COUNT])
         if n == 0:
             return None
-        return self.ticks[(n - 1) % self.layout.tick_capacity].copy()
+        row: np.void = self.ticks[(n - 1) % self.layout.tick_capacity].copy()
+        return row
 
     def read_new_ticks(self) -> np.ndarray:
         """Every row published since the previous call, oldest first (a copy)."""
