@@ -17,6 +17,7 @@ import queue
 import select
 import sys
 import threading
+from collections.abc import Callable
 from types import TracebackType
 from typing import TextIO
 
@@ -63,7 +64,7 @@ class TerminalKeys:
         self._queue: queue.Queue[str] = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._saved: list | None = None  # termios attributes to restore
+        self._saved: list[object] | None = None  # termios attributes to restore
         self.is_tty = False
 
     def start(self) -> TerminalKeys:
@@ -75,6 +76,7 @@ class TerminalKeys:
             self.is_tty = os.isatty(fd)
         except (AttributeError, OSError, ValueError):
             fd, self.is_tty = -1, False
+        target: Callable[[int], None]
         if self.is_tty:
             import termios
             import tty
