@@ -19,7 +19,7 @@ import sys
 import threading
 from collections.abc import Callable
 from types import TracebackType
-from typing import TextIO
+from typing import Any, TextIO
 
 __all__ = ["CHAR_WORDS", "EOF", "LINE_WORDS", "UNKNOWN", "TerminalKeys"]
 
@@ -64,7 +64,7 @@ class TerminalKeys:
         self._queue: queue.Queue[str] = queue.Queue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._saved: list[object] | None = None  # termios attributes to restore
+        self._saved: list[Any] | None = None  # termios attributes to restore
         self.is_tty = False
 
     def start(self) -> TerminalKeys:
