@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -59,6 +59,13 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: ``watch(recorder, presenter)``: a context manager around the recording, for a live
+    #: view of the recorder's running totals (the session's terminal view); None: nothing
+    watch: Callable[[Recorder, Any], AbstractContextManager[Any]] | None = None
+
+
+def _watching(opts: RunOptions, rec: Recorder, presenter: Any) -> AbstractContextManager[Any]:
+    return opts.watch(rec, presenter) if opts.watch is not None else nullcontext()
 
 
 @dataclass
@@ -378,6 +385,7 @@ def _run_fast(
             with (
                 _stop_on_signals(lambda: ring.header.__setitem__(H_STOP, 1)) as caught,
                 gc_paused(collect=False),
+                _watching(opts, rec, presenter),
             ):
                 run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
                 rec.drain()
@@ -409,6 +417,39 @@ def _run_fast(
         return result
     finally:
         device.stop()
+
+
+@contextmanager
+def _on_display_lost(
+    presenter: Any | None, lp: Any, thread: RecorderThread, writer: RecordWriter, ring: StateRing
+) -> Iterator[None]:
+    """If the display's X connection dies, stop the loop and leave a clean partial record.
+
+    The process ends right after (Xlib's rule); what is recorded stays in the ``.partial``
+    for ``trackexp recover`` or session resume, the ring is unlinked.
+    """
+    callbacks = getattr(getattr(presenter, "screen", None), "on_lost", None)
+    if callbacks is None:
+        yield
+        return
+
+    def lost() -> None:
+        lp.stop()
+        thread.stop()
+        _abandon(writer)
+        ring.close(unlink=True)
+        print(
+            f"trackexp: the record so far is kept in {writer.partial}; "
+            "`trackexp recover` it (a session resume does it too)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    callbacks.append(lost)
+    try:
+        yield
+    finally:
+        callbacks.remove(lost)
 
 
 def _run_realtime(
@@ -451,7 +492,12 @@ def _run_realtime(
         stop_word = ""
         frame_log = None
         # the main process renders and records: a full collection here would drop frames
-        with _stop_on_signals(lp.stop) as caught, gc_paused(disable=False):
+        with (
+            _stop_on_signals(lp.stop) as caught,
+            gc_paused(disable=False),
+            _watching(opts, rec, presenter),
+            _on_display_lost(presenter, lp, thread, writer, ring),
+        ):
             lp.go()
             if presenter is not None:
 
