@@ -1,0 +1,303 @@
+"""Time-domain output-error fit of the pilot model of Eq. 3 (seed Appendix E).
+
+The model is driven by the measured error ``e`` and fitted to the measured stick ``u``:
+
+``u_hat = K_p (tau_L s + 1) e^{-s tau_e} w_nm^2 / (s^2 + 2 zeta_nm w_nm s + w_nm^2) e``.
+
+Discretisation (why this one): the record holds samples only, so ``e`` is taken as piecewise
+linear between them. The neuromuscular filter (with its derivative output for the lead) is
+discretised with a first-order hold, which is exact for a piecewise-linear input; the delay is
+a linear interpolation between samples, exact for the same input. The lead ``K_p (tau_L s + 1)``
+is an output combination ``K_p (x + tau_L x')`` of the filter's states, and delay and filter
+commute, so for one ``(w_nm, zeta_nm)`` the filter runs once and the other three parameters
+only recombine and shift its outputs.
+
+With Gaussian residuals of unknown variance, maximum likelihood is least squares on
+``u - u_hat``: `scipy.optimize.least_squares` (trust-region reflective, parameter bounds), at
+most 100 iterations and a stop when the cost changes by less than 1e-6 of itself (the seed's
+"100 iterations, threshold 1e-6"), from each start; the best converged fit is kept.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import cont2discrete, lfilter
+
+__all__ = [
+    "PARAM_NAMES",
+    "FitOptions",
+    "FitResult",
+    "Start",
+    "fit_pilot",
+    "pilot_output",
+    "vaf_pct",
+]
+
+#: order of the parameter vector
+PARAM_NAMES: tuple[str, ...] = ("K_p", "tau_L", "tau_e", "w_nm", "zeta_nm")
+
+
+@dataclass(frozen=True)
+class Start:
+    """One set of initial guesses. ``K_p = None``: taken from the data (see `fit_pilot`)."""
+
+    K_p: float | None
+    tau_L: float
+    tau_e: float
+    w_nm: float
+    zeta_nm: float
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How the output-error fit runs.
+
+    Attributes
+    ----------
+    lower, upper : tuple of float
+        Bounds of ``(K_p, tau_L, tau_e, w_nm, zeta_nm)``.
+    max_iterations : int
+        Iterations per start (the seed's 100); more means "did not converge".
+    ftol : float
+        Stop when the cost changes by less than this fraction (the seed's 1e-6).
+    """
+
+    lower: tuple[float, ...] = (1e-3, 0.0, 0.0, 1.0, 0.02)
+    upper: tuple[float, ...] = (100.0, 3.0, 1.0, 60.0, 3.0)
+    max_iterations: int = 100
+    ftol: float = 1e-6
+    starts: tuple[Start, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The kept fit.
+
+    Attributes
+    ----------
+    params : ndarray
+        ``(K_p, tau_L, tau_e, w_nm, zeta_nm)``.
+    se : ndarray
+        Standard errors from the Jacobian, ``sqrt(diag(s^2 (J^T J)^-1))`` with
+        ``s^2 = RSS / (N - 5)``; they assume white residuals, so with a coloured remnant they
+        are optimistic.
+    vaf_pct : float
+        ``(1 - var(u - u_hat) / var(u)) * 100`` over the window.
+    converged : bool
+    start : str
+        Name of the start that gave the kept fit.
+    iterations : int
+        Function evaluations of the kept fit (trust-region iterations, numerical Jacobian
+        excluded).
+    message : str
+        The optimiser's message for the kept fit (or why none converged).
+    at_bound : tuple of str
+        Parameters that ended on a bound.
+    cost : float
+        Half the residual sum of squares.
+    tried : tuple of tuple
+        ``(start name, converged, vaf_pct)`` for every start.
+    """
+
+    params: np.ndarray
+    se: np.ndarray
+    vaf_pct: float
+    converged: bool
+    start: str
+    iterations: int
+    message: str
+    at_bound: tuple[str, ...]
+    cost: float
+    tried: tuple[tuple[str, bool, float], ...]
+
+
+def _filter_coeffs(w_nm: float, zeta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """FOH-discretised ``w^2 / (s^2 + 2 z w s + w^2)`` with outputs ``x`` and ``x'``."""
+    A = np.array([[0.0, 1.0], [-w_nm * w_nm, -2.0 * zeta * w_nm]])
+    B = np.array([[0.0], [w_nm * w_nm]])
+    C = np.eye(2)
+    D = np.zeros((2, 1))
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, D), dt, method="foh")
+    # outputs as transfer functions in z^-1 for lfilter: den = det(zI - Ad)
+    den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
+    nums = []
+    for i in range(2):
+        # C (zI - A)^-1 B + D via the adjugate of (zI - Ad)
+        c = Cd[i]
+        b = Bd[:, 0]
+        # (zI - A)^-1 = adj / det, adj = [[z - a11, a01], [a10, z - a00]]
+        # numerator of c adj b: z (c.b) + (c01 a10 b0 ... ) computed generically below
+        a = Ad
+        n1 = c @ b
+        n0 = c[0] * (-a[1, 1] * b[0] + a[0, 1] * b[1]) + c[1] * (a[1, 0] * b[0] - a[0, 0] * b[1])
+        num = np.array([0.0, n1, n0]) + Dd[i, 0] * den
+        nums.append(num)
+    return np.vstack(nums), den
+
+
+def _delay(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """``x(t - tau)`` by linear interpolation between samples; zero before the first."""
+    d = tau / dt
+    k = math.floor(d)
+    f = d - k
+    out = np.zeros_like(x)
+    n = x.size
+    if k < n:
+        out[k:] = (1.0 - f) * x[: n - k]
+    if k + 1 < n:
+        out[k + 1 :] += f * x[: n - k - 1]
+    return out
+
+
+def pilot_output(e: np.ndarray, dt: float, params: Sequence[float]) -> np.ndarray:
+    """Model output ``u_hat`` of Eq. 3 for the error samples ``e`` (from rest).
+
+    Parameters
+    ----------
+    e : ndarray
+        Error samples [deg] at step ``dt``.
+    dt : float
+        Sample step [s].
+    params : sequence of float
+        ``(K_p, tau_L, tau_e, w_nm, zeta_nm)``.
+
+    Returns
+    -------
+    ndarray
+    """
+    Kp, tau_L, tau_e, w_nm, zeta = (float(v) for v in params)
+    num, den = _filter_coeffs(w_nm, zeta, dt)
+    x = lfilter(num[0], den, e)
+    xd = lfilter(num[1], den, e)
+    return Kp * _delay(x + tau_L * xd, tau_e, dt)
+
+
+def vaf_pct(u: np.ndarray, u_hat: np.ndarray) -> float:
+    """Variance accounted for, ``(1 - var(u - u_hat) / var(u)) * 100`` [%]."""
+    vu = float(np.var(u))
+    if vu == 0.0:
+        return math.nan
+    return (1.0 - float(np.var(u - u_hat)) / vu) * 100.0
+
+
+def fit_pilot(
+    e: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    i0: int,
+    options: FitOptions,
+    kp_guess: float,
+) -> FitResult:
+    """Fit Eq. 3 to ``u`` driven by ``e``; the residual counts from sample ``i0`` on.
+
+    Samples before ``i0`` only warm the model up (why: the model then starts the window in the
+    state the measured history puts it in, not at rest).
+
+    Parameters
+    ----------
+    e, u : ndarray
+        Error and stick [deg], same length, step ``dt``.
+    dt : float
+    i0 : int
+        First sample of the fitted window.
+    options : FitOptions
+        Bounds, iterations, tolerance and the starts (at least one).
+    kp_guess : float
+        ``K_p`` for starts that leave it to the data.
+
+    Returns
+    -------
+    FitResult
+    """
+    if not options.starts:
+        raise ValueError("FitOptions.starts is empty")
+    e = np.asarray(e, dtype=float)
+    u = np.asarray(u, dtype=float)
+    uw = u[i0:]
+    lower = np.asarray(options.lower, dtype=float)
+    upper = np.asarray(options.upper, dtype=float)
+    cache: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+
+    def model(p: np.ndarray) -> np.ndarray:
+        Kp, tau_L, tau_e, w_nm, zeta = (float(v) for v in p)
+        key = (w_nm, zeta)
+        got = cache.get(key)
+        if got is None:
+            if len(cache) > 64:
+                cache.clear()
+            num, den = _filter_coeffs(w_nm, zeta, dt)
+            got = (lfilter(num[0], den, e), lfilter(num[1], den, e))
+            cache[key] = got
+        x, xd = got
+        return Kp * _delay(x + tau_L * xd, tau_e, dt)
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        return model(p)[i0:] - uw
+
+    tried = []
+    best = None
+    for k, s in enumerate(options.starts):
+        x0 = np.array(
+            [kp_guess if s.K_p is None else s.K_p, s.tau_L, s.tau_e, s.w_nm, s.zeta_nm],
+            dtype=float,
+        )
+        x0 = np.clip(x0, lower + 1e-9 * (upper - lower), upper - 1e-9 * (upper - lower))
+        name = s.name or f"start{k + 1}"
+        r = least_squares(
+            resid,
+            x0,
+            bounds=(lower, upper),
+            method="trf",
+            x_scale="jac",
+            ftol=options.ftol,
+            xtol=1e-10,
+            gtol=1e-10,
+            max_nfev=options.max_iterations,
+        )
+        ok = bool(r.status > 0) and bool(np.all(np.isfinite(r.x)))
+        vaf = vaf_pct(uw, model(r.x)[i0:])
+        tried.append((name, ok, vaf))
+        cand = (ok, -float(r.cost), name, r)
+        if best is None or (cand[0], cand[1]) > (best[0], best[1]):
+            best = cand
+    assert best is not None
+    ok, _, name, r = best
+    n = uw.size
+    dof = max(n - r.x.size, 1)
+    s2 = 2.0 * float(r.cost) / dof
+    J = np.asarray(r.jac, dtype=float)
+    try:
+        cov = s2 * np.linalg.pinv(J.T @ J)
+        se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    except np.linalg.LinAlgError:
+        se = np.full(r.x.size, math.nan)
+    span = upper - lower
+    at_bound = tuple(
+        PARAM_NAMES[i]
+        for i in range(r.x.size)
+        if r.x[i] <= lower[i] + 1e-6 * span[i] or r.x[i] >= upper[i] - 1e-6 * span[i]
+    )
+    message = str(r.message)
+    if not ok:
+        message = (
+            f"no start converged within {options.max_iterations} iterations "
+            f"(best: {name}, {message})"
+        )
+    return FitResult(
+        params=np.asarray(r.x, dtype=float),
+        se=se,
+        vaf_pct=vaf_pct(uw, model(r.x)[i0:]),
+        converged=ok,
+        start=name,
+        iterations=int(r.nfev),
+        message=message,
+        at_bound=at_bound,
+        cost=float(r.cost),
+        tried=tuple(tried),
+    )
