@@ -25,8 +25,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.optimize import least_squares
-from scipy.signal import cont2discrete, lfilter
+from scipy.signal import lfilter
 
 __all__ = [
     "PARAM_NAMES",
@@ -66,6 +67,11 @@ class FitOptions:
         Iterations per start (the seed's 100); more means "did not converge".
     ftol : float
         Stop when the cost changes by less than this fraction (the seed's 1e-6).
+    starts : tuple of Start
+        Initial guesses; every one is fitted, the best converged fit is kept.
+    se_lag_s : float
+        Lag of the Newey-West (Bartlett) correction of the standard errors for coloured
+        residuals [s]; 0 gives the white-residual ``s^2 (J^T J)^-1``.
     """
 
     lower: tuple[float, ...] = (1e-3, 0.0, 0.0, 1.0, 0.02)
@@ -73,6 +79,8 @@ class FitOptions:
     max_iterations: int = 100
     ftol: float = 1e-6
     starts: tuple[Start, ...] = field(default_factory=tuple)
+    #: Bartlett-window lag [s] of the Newey-West standard errors; 0: white residuals
+    se_lag_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -84,9 +92,10 @@ class FitResult:
     params : ndarray
         ``(K_p, tau_L, tau_e, w_nm, zeta_nm)``.
     se : ndarray
-        Standard errors from the Jacobian, ``sqrt(diag(s^2 (J^T J)^-1))`` with
-        ``s^2 = RSS / (N - 5)``; they assume white residuals, so with a coloured remnant they
-        are optimistic.
+        Standard errors from the Jacobian ``J`` of the residuals: the sandwich
+        ``(J^T J)^-1 J^T S J (J^T J)^-1`` with ``S`` the residuals' autocovariance up to
+        ``se_lag_s`` (Newey-West, Bartlett weights), because the remnant makes the residuals
+        coloured and ``s^2 (J^T J)^-1`` would understate the spread several-fold.
     vaf_pct : float
         ``(1 - var(u - u_hat) / var(u)) * 100`` over the window.
     converged : bool
@@ -118,27 +127,34 @@ class FitResult:
 
 
 def _filter_coeffs(w_nm: float, zeta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """FOH-discretised ``w^2 / (s^2 + 2 z w s + w^2)`` with outputs ``x`` and ``x'``."""
-    A = np.array([[0.0, 1.0], [-w_nm * w_nm, -2.0 * zeta * w_nm]])
-    B = np.array([[0.0], [w_nm * w_nm]])
-    C = np.eye(2)
-    D = np.zeros((2, 1))
-    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, D), dt, method="foh")
-    # outputs as transfer functions in z^-1 for lfilter: den = det(zI - Ad)
-    den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
-    nums = []
-    for i in range(2):
-        # C (zI - A)^-1 B + D via the adjugate of (zI - Ad)
-        c = Cd[i]
-        b = Bd[:, 0]
-        # (zI - A)^-1 = adj / det, adj = [[z - a11, a01], [a10, z - a00]]
-        # numerator of c adj b: z (c.b) + (c01 a10 b0 ... ) computed generically below
-        a = Ad
+    """FOH-discretised ``w^2 / (s^2 + 2 z w s + w^2)`` with outputs ``x`` and ``x'``.
+
+    Returns ``(nums, den)`` in powers of ``z^-1`` for `scipy.signal.lfilter`: ``nums[0]`` for
+    ``x``, ``nums[1]`` for ``x'``. The hold is the triangle hold of Franklin & Powell (the
+    same as ``scipy.signal.cont2discrete(method="foh")``, done here on the 4x4 block matrix
+    directly because the fit calls it many times).
+    """
+    w2 = w_nm * w_nm
+    M = np.zeros((4, 4))
+    M[0, 1] = dt
+    M[1, 0] = -w2 * dt
+    M[1, 1] = -2.0 * zeta * w_nm * dt
+    M[1, 2] = w2 * dt
+    M[2, 3] = 1.0
+    E = expm(M)
+    a = E[:2, :2]
+    g1 = E[:2, 2]
+    g2 = E[:2, 3]
+    b = g1 - g2 + a @ g2
+    d = g2  # output x = [1 0] state, x' = [0 1] state: D = C gamma2
+    den = np.array([1.0, -(a[0, 0] + a[1, 1]), a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]])
+    nums = np.empty((2, 3))
+    # c (zI - a)^-1 b + d with adj(zI - a) = [[z - a11, a01], [a10, z - a00]]
+    for i, c in enumerate((np.array([1.0, 0.0]), np.array([0.0, 1.0]))):
         n1 = c @ b
         n0 = c[0] * (-a[1, 1] * b[0] + a[0, 1] * b[1]) + c[1] * (a[1, 0] * b[0] - a[0, 0] * b[1])
-        num = np.array([0.0, n1, n0]) + Dd[i, 0] * den
-        nums.append(num)
-    return np.vstack(nums), den
+        nums[i] = np.array([0.0, n1, n0]) + d[i] * den
+    return nums, den
 
 
 def _delay(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
@@ -184,6 +200,24 @@ def vaf_pct(u: np.ndarray, u_hat: np.ndarray) -> float:
     if vu == 0.0:
         return math.nan
     return (1.0 - float(np.var(u - u_hat)) / vu) * 100.0
+
+
+def _standard_errors(
+    J: np.ndarray, r: np.ndarray, s2: float, lag_s: float, dt: float
+) -> np.ndarray:
+    """Newey-West standard errors of a least-squares fit (white ones for ``lag_s = 0``)."""
+    JtJ_inv = np.linalg.pinv(J.T @ J)
+    L = round(lag_s / dt)
+    if L <= 0:
+        return np.sqrt(np.clip(np.diag(s2 * JtJ_inv), 0.0, None))
+    g = J * r[:, None]  # score contributions per sample
+    S = g.T @ g
+    for k in range(1, min(L, r.size - 1) + 1):
+        w = 1.0 - k / (L + 1.0)
+        G = g[k:].T @ g[:-k]
+        S += w * (G + G.T)
+    cov = JtJ_inv @ S @ JtJ_inv
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
 def fit_pilot(
@@ -273,8 +307,7 @@ def fit_pilot(
     s2 = 2.0 * float(r.cost) / dof
     J = np.asarray(r.jac, dtype=float)
     try:
-        cov = s2 * np.linalg.pinv(J.T @ J)
-        se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        se = _standard_errors(J, resid(r.x), s2, options.se_lag_s, dt)
     except np.linalg.LinAlgError:
         se = np.full(r.x.size, math.nan)
     span = upper - lower
