@@ -27,6 +27,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "simstick",
     "snapshot",
     "analyze",
+    "identify",
     "margins",
     "timing_check",
 )

@@ -1,0 +1,143 @@
+"""Summaries of identification rows per participant and display, beside the seed's means."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.identify.seed import SEED_MEANS
+
+__all__ = [
+    "QUANTITIES",
+    "SUMMARY_COLUMNS",
+    "comparison_rows",
+    "included",
+    "summary_rows",
+    "write_table",
+]
+
+#: identification.csv columns that are summarised, with their labels
+QUANTITIES: dict[str, str] = {
+    "K_p": "K_p [-]",
+    "tau_L_s": "tau_L [s]",
+    "tau_e_s": "tau_e [s]",
+    "w_nm_rad_s": "w_nm [rad/s]",
+    "zeta_nm": "zeta_nm [-]",
+    "vaf_pct": "VAF [%]",
+    "wc_rad_s": "w_c model [rad/s]",
+    "phim_deg": "phi_m model [deg]",
+    "wc_np_rad_s": "w_c non-parametric [rad/s]",
+    "phim_np_deg": "phi_m non-parametric [deg]",
+}
+
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "participant",
+    "display",
+    "window",
+    "runs",
+    *(f"{q}_{s}" for q in QUANTITIES for s in ("mean", "std")),
+)
+
+
+def included(row: dict[str, Any]) -> bool:
+    """Rows that enter the means: identified measurement runs (not training, not invalid)."""
+    return row.get("status") == "ok" and not row.get("training") and bool(row.get("valid"))
+
+
+def _stats(values: Sequence[float]) -> tuple[float, float]:
+    v = np.asarray([x for x in values if isinstance(x, float) and math.isfinite(x)])
+    if v.size == 0:
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else math.nan
+
+
+def _group(
+    rows: Sequence[dict[str, Any]], participant: str, display: str, window: str
+) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "participant": participant,
+        "display": display,
+        "window": window,
+        "runs": len(rows),
+    }
+    for q in QUANTITIES:
+        m, s = _stats([r[q] for r in rows])
+        out[f"{q}_mean"] = m
+        out[f"{q}_std"] = s
+    return out
+
+
+def summary_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Means per (participant, display, window), then ``participant = "all"`` per display.
+
+    The "all" row is the mean of the participants' means (the seed's "global mean" over
+    participants, each with the same number of runs), not the pooled mean of the runs.
+    """
+    inc = [r for r in rows if included(r)]
+    keys = sorted({(str(r["display"]), str(r["window"])) for r in inc})
+    out: list[dict[str, Any]] = []
+    for display, window in keys:
+        sub = [r for r in inc if r["display"] == display and r["window"] == window]
+        parts = sorted({str(r["participant"]) for r in sub})
+        per = []
+        for p in parts:
+            g = _group([r for r in sub if r["participant"] == p], p, display, window)
+            per.append(g)
+            out.append(g)
+        total: dict[str, Any] = {
+            "participant": "all",
+            "display": display,
+            "window": window,
+            "runs": len(sub),
+        }
+        for q in QUANTITIES:
+            m, s = _stats([g[f"{q}_mean"] for g in per])
+            total[f"{q}_mean"] = m
+            total[f"{q}_std"] = s
+        out.append(total)
+    return out
+
+
+def comparison_rows(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``quantity, display, window, this, seed`` for the seed's Appendix E / Fig. 16 means."""
+    out = []
+    for r in summary:
+        if r["participant"] != "all" or r["display"] not in SEED_MEANS:
+            continue
+        seed = SEED_MEANS[r["display"]]
+        for q, label in QUANTITIES.items():
+            key = q.replace("_np", "")
+            out.append(
+                {
+                    "quantity": label,
+                    "display": r["display"],
+                    "window": r["window"],
+                    "runs": r["runs"],
+                    "this": r[f"{q}_mean"],
+                    "seed": seed.get(key, math.nan),
+                }
+            )
+    return out
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else f"{v:.6g}"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+def write_table(path: Path, columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> Path:
+    """CSV with ``columns``; NaN as an empty cell."""
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_cell(r.get(c, "")) for c in columns])
+    return path
