@@ -568,3 +568,53 @@ def write_report(
     )
     path.write_text("\n".join(out), encoding="utf-8")
     return path
+
+
+def append_identification(
+    result: AnalysisOutput,
+    windows: Sequence[str] = ("0:30",),
+    *,
+    jobs: int = 0,
+    plots: bool = True,
+) -> Path:
+    """Identify the pilot in the included records (``trackexp analyze --identify``).
+
+    Writes the identification (app.identify) into ``REPORT_DIR/identify/`` and appends its
+    section to report.md.
+
+    Parameters
+    ----------
+    result : AnalysisOutput
+        What `analyze` wrote.
+    windows : sequence of str
+        Fitted windows, ``START:END`` [s].
+    jobs : int
+        Worker processes (0: one per CPU).
+    plots : bool
+        Write the identification's figures.
+
+    Returns
+    -------
+    Path
+        The identification's folder.
+    """
+    from app.identify.output import markdown_section, run_identification
+    from app.identify.record import IdentifyOptions, parse_window
+
+    records = [Path(an.row["record"]) for an in result.analyses if an.row["included"]]
+    folder = result.out_dir / "identify"
+    section = ["\n## Pilot identification (seed Appendix E, Fig. 16)\n"]
+    if records:
+        options = IdentifyOptions(windows=tuple(parse_window(w) for w in windows))
+        ident = run_identification(records, folder, options, jobs=jobs, progress=False, plots=plots)
+        section.append(
+            f"Included runs only; full tables in `{folder.name}/` (identification.csv, "
+            "summary.csv, comparison.csv).\n"
+        )
+        section.append(markdown_section(ident, level=3, link_prefix=f"{folder.name}/"))
+    else:
+        section.append("No included run to identify.\n")
+    report = result.files["report"]
+    with report.open("a", encoding="utf-8") as f:
+        f.write("\n".join(section))
+    return folder

@@ -33,6 +33,15 @@ def register(subparsers: Any) -> None:
         help="YAML mapping of analysis definitions to change (default: the seed's)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--identify",
+        nargs="?",
+        const="0:30",
+        default=None,
+        metavar="START:END",
+        help="also identify the pilot model in the included runs (trackexp identify, window "
+        "default 0:30) into REPORT_DIR/identify and add a section to report.md",
+    )
     p.set_defaults(func=run)
 
 
@@ -43,6 +52,10 @@ def run(args: argparse.Namespace) -> int:
     from app.analysis.runs import find_records
 
     definitions = load_definitions(args.definitions)
+    if args.identify is not None:
+        from app.identify.record import parse_window
+
+        parse_window(args.identify)  # a bad window fails before anything is written
     find_records(args.paths)  # a missing path fails before anything is written
     result = analyze(
         args.paths,
@@ -58,5 +71,10 @@ def run(args: argparse.Namespace) -> int:
         f"{c['superseded']} superseded; {c['partial_files']} .h5.partial not read) "
         f"in {result.seconds:.1f} s"
     )
+    if args.identify is not None:
+        from app.analysis.report import append_identification
+
+        folder = append_identification(result, (args.identify,), plots=not args.no_plots)
+        print(f"identification: {folder}")
     print(f"report: {result.files['report']}")
     return 0

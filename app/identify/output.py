@@ -192,8 +192,12 @@ def _f(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
-def markdown_section(result: IdentificationOutput, level: int = 2) -> str:
-    """The identification as Markdown (for identification.md and the analysis report)."""
+def markdown_section(result: IdentificationOutput, level: int = 2, link_prefix: str = "") -> str:
+    """The identification as Markdown (for identification.md and the analysis report).
+
+    ``link_prefix`` goes before the figures' file names (their folder relative to the
+    Markdown file).
+    """
     h = "#" * level
     lines = [
         f"{h} Method\n",
@@ -267,7 +271,7 @@ def markdown_section(result: IdentificationOutput, level: int = 2) -> str:
     if figs:
         lines.append(f"{h} Figures\n")
         for p in figs:
-            lines.append(f"![{p.stem}]({p.name})\n")
+            lines.append(f"![{p.stem}]({link_prefix}{p.name})\n")
     return "\n".join(lines)
 
 
