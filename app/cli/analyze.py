@@ -39,6 +39,15 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="a file in a folder that cannot be analysed is an error (default: skipped, named)",
     )
+    p.add_argument(
+        "--identify",
+        nargs="?",
+        const="0:30",
+        default=None,
+        metavar="START:END",
+        help="also identify the pilot model in the included runs (trackexp identify, window "
+        "default 0:30) into REPORT_DIR/identify and add a section to report.md",
+    )
     p.set_defaults(func=run)
 
 
@@ -52,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
     from app.record.lock import locked_by
 
     definitions = load_definitions(args.definitions)
+    if args.identify is not None:
+        from app.identify.record import parse_window
+
+        parse_window(args.identify)  # a bad window fails before anything is written
     _records, partials = find_records(args.paths)  # a missing path fails before anything is written
     for p in partials:
         pid = locked_by(p)
@@ -85,5 +98,10 @@ def run(args: argparse.Namespace) -> int:
         f"{'; ' + str(c['skipped']) + ' skipped' if c.get('skipped') else ''}) "
         f"in {result.seconds:.1f} s"
     )
+    if args.identify is not None:
+        from app.analysis.report import append_identification
+
+        folder = append_identification(result, (args.identify,), plots=not args.no_plots)
+        print(f"identification: {folder}")
     print(f"report: {result.files['report']}")
     return 0
