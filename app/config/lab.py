@@ -8,7 +8,8 @@ from typing import Annotated, Literal
 from pydantic import ConfigDict, Field, model_validator
 from pydantic.dataclasses import dataclass
 
-_STRICT = ConfigDict(extra="forbid")
+#: allow_inf_nan=False: .inf / .nan are refused everywhere; every number has a finite range
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 Positive = Annotated[float, Field(gt=0)]
 Color = tuple[
     Annotated[int, Field(ge=0, le=255)],
@@ -34,17 +35,17 @@ class LoopConfig:
 @dataclass(frozen=True, config=_STRICT)
 class ScreenConfig:
     mode: Literal["offscreen", "window", "fullscreen", "none"] = "offscreen"
-    monitor: Annotated[int, Field(ge=0)] = 0
+    monitor: Annotated[int, Field(ge=0, le=63)] = 0
     vsync: bool = True
     width_px: Annotated[int, Field(ge=64, le=16384)] = 1920
     height_px: Annotated[int, Field(ge=64, le=16384)] = 1080
     #: scale: either px_per_deg, or the screen's width in mm plus mm per degree;
     #: neither: 80 px/deg (the display's default, see app.display.geometry)
-    px_per_deg: Annotated[float, Field(gt=0)] | None = None
-    width_mm: Annotated[float, Field(gt=0)] | None = None
-    mm_per_deg: Annotated[float, Field(gt=0)] | None = None
-    target_size_px: Annotated[int, Field(ge=2)] = 64
-    follower_size_px: Annotated[int, Field(ge=1)] = 40
+    px_per_deg: Annotated[float, Field(gt=0, le=1000)] | None = None
+    width_mm: Annotated[float, Field(gt=0, le=10_000)] | None = None
+    mm_per_deg: Annotated[float, Field(gt=0, le=1000)] | None = None
+    target_size_px: Annotated[int, Field(ge=2, le=4096)] = 64
+    follower_size_px: Annotated[int, Field(ge=1, le=4096)] = 40
     target_color: Color = (255, 255, 255)
     follower_color: Color = (0, 200, 0)
     background: Color = (20, 20, 20)
@@ -53,7 +54,7 @@ class ScreenConfig:
     #: nominal refresh when the driver does not report one (offscreen)
     refresh_hz: Annotated[float, Field(ge=10, le=500)] = 60.0
     #: seconds the score stays up after a run when nobody presses a key (auto mode)
-    score_hold_s: Annotated[float, Field(ge=0)] = 2.0
+    score_hold_s: Annotated[float, Field(ge=0, le=3600)] = 2.0
 
     @model_validator(mode="after")
     def _scale(self) -> ScreenConfig:
@@ -74,7 +75,7 @@ class CanConfig:
     profile: str = "j1939-bjm1"
     interface: str = "virtual"
     channel: str = "trackexp"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
+    bitrate: Annotated[int, Field(gt=0, le=10_000_000)] | None = None
     stick_sa: Annotated[int, Field(ge=0, le=253)] = 0x33
     button_sa: Annotated[int, Field(ge=0, le=253)] = 0x34
 
@@ -102,7 +103,9 @@ class RealtimeConfig:
 
     sched_fifo: bool = False
     fifo_priority: Annotated[int, Field(ge=1, le=99)] = 50
-    cpu_affinity: tuple[Annotated[int, Field(ge=0)], ...] = ()
+    cpu_affinity: Annotated[
+        tuple[Annotated[int, Field(ge=0, le=4095)], ...], Field(max_length=4096)
+    ] = ()
     cpu_dma_latency: bool = False
     lock_memory: bool = False
 
@@ -111,10 +114,27 @@ class RealtimeConfig:
 class TimingLimits:
     """Pass/fail limits of ``trackexp timing-check``."""
 
-    p99_lateness_us: Positive = 1000.0
-    max_lateness_ms: Positive = 20.0
-    max_missed_ticks: Annotated[int, Field(ge=0)] = 0
+    p99_lateness_us: Annotated[float, Field(gt=0, le=1e6)] = 1000.0
+    max_lateness_ms: Annotated[float, Field(gt=0, le=1e5)] = 20.0
+    max_missed_ticks: Annotated[int, Field(ge=0, le=1_000_000_000)] = 0
     max_dropped_frames_pct: Annotated[float, Field(ge=0, le=100)] = 1.0
+
+
+@dataclass(frozen=True, config=_STRICT)
+class StallLimits:
+    """Beyond any of these the loop stalled and the run is invalid (``invalid_reason``).
+
+    Decision (the seed is silent): a freeze the participant can see -- half a second
+    without a tick, half a second of ticks not served, or a stick sample half a second
+    old -- makes the run no longer the experiment the seed describes.
+    """
+
+    #: ticks not served in real time (input held, not shown) over the whole run
+    max_missed_ticks: Annotated[int, Field(ge=0, le=1_000_000)] = 50
+    #: longest time between the wake-ups of two consecutive ticks
+    max_gap_s: Annotated[float, Field(gt=0, le=3600)] = 0.5
+    #: oldest stick sample a tick may use (valid samples; invalid ones are input faults)
+    max_input_age_s: Annotated[float, Field(gt=0, le=3600)] = 0.5
 
 
 @dataclass(frozen=True, config=_STRICT)
@@ -125,3 +145,4 @@ class LabConfig:
     stick: StickConfig = field(default_factory=StickConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     timing_limits: TimingLimits = field(default_factory=TimingLimits)
+    stall_limits: StallLimits = field(default_factory=StallLimits)

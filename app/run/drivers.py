@@ -84,6 +84,9 @@ class RunDriver(Protocol):
     @property
     def overruns(self) -> int: ...
 
+    def abandon(self) -> None:
+        """Stop at once, nothing more recorded (the display died; the process ends)."""
+
     def close(self) -> None:
         """Free what :meth:`prepare` took; safe after any failure."""
 
@@ -186,6 +189,9 @@ class VirtualClockDriver:
     def overruns(self) -> int:
         return self._sched.overruns
 
+    def abandon(self) -> None:
+        self.stop()
+
     def close(self) -> None:
         if self._device is not None:
             self._device.stop()
@@ -247,7 +253,7 @@ class ProcessDriver:
         return self._lp.finished() or self._trouble()
 
     def stop(self) -> None:
-        if self._lp is not None:
+        if self._lp is not None and self.ring.name is not None:  # not after abandon()
             self._lp.stop()
 
     def wait(self) -> None:
@@ -271,9 +277,15 @@ class ProcessDriver:
     def overruns(self) -> int:
         return int(self._lp.summary.get("overruns", 0)) if self._lp is not None else 0
 
+    def abandon(self) -> None:
+        self.stop()
+        if self._thread is not None:
+            self._thread.stop()
+        self.ring.close(unlink=True)
+
     def close(self) -> None:
         lp = self._lp
         if lp is not None and lp.proc.is_alive():
-            lp.stop()
+            self.stop()
             lp.join()
         self.ring.close(unlink=True)

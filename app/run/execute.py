@@ -17,7 +17,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from enum import StrEnum
@@ -29,8 +29,10 @@ from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import UserError
 from app.loop.ring import StateRing
 from app.loop.scheduler import TimingStats
+from app.record.folders import prepare_out_dir
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.lock import lock_name, reserve_record
 from app.run.build import build_forcing, geometry_from_lab, task_spec
 from app.run.drivers import ProcessDriver, RunDriver, State, VirtualClockDriver
 from app.run.plan import RunPlan
@@ -71,6 +73,13 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: ``watch(recorder, presenter)``: a context manager around the recording, for a live
+    #: view of the recorder's running totals (the session's terminal view); None: nothing
+    watch: Callable[[Recorder, Any], AbstractContextManager[Any]] | None = None
+
+
+def _watching(opts: RunOptions, rec: Recorder, presenter: Any) -> AbstractContextManager[Any]:
+    return opts.watch(rec, presenter) if opts.watch is not None else nullcontext()
 
 
 class FrameLogLike(Protocol):
@@ -135,7 +144,7 @@ def record_path(out_dir: Path, stem: str) -> Path:
     for n in range(1, 10_000):
         name = stem if n == 1 else f"{stem}_{n}"
         final = out_dir / f"{name}{FINAL_SUFFIX}"
-        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final))
+        taken = (final, out_dir / f"{name}{PARTIAL_SUFFIX}", creating_name(final), lock_name(final))
         if not any(p.exists() for p in taken):
             return final
     raise UserError(f"{out_dir}: too many records named {stem}*")
@@ -199,8 +208,12 @@ def _disk_full(final: Path) -> UserError:
     )
 
 
+def _fault_word(kind: str) -> str:
+    return "loop stall" if kind.startswith("stall_") else "input fault"
+
+
 def _show_fault(t: float, kind: str, detail: str) -> None:
-    print(f"  input fault at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
+    print(f"  {_fault_word(kind)} at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
 
 
 def _recorder(
@@ -213,6 +226,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        stall=lab.stall_limits,
     )
 
 
@@ -270,22 +284,28 @@ def execute_run(
         build_forcing(exp, plan.realization, plan.run_in_s)
     except ValueError as exc:
         raise UserError(f"run {plan.case} realization {plan.realization}: {exc}") from None
-    out_dir.mkdir(parents=True, exist_ok=True)
-    final = record_path(out_dir, stem or plan.file_stem())
-    attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
-    if presenter is not None:
-        attrs |= presenter.screen.attrs()
-    driver: RunDriver
-    if opts.fast:
-        driver = VirtualClockDriver(
-            exp, lab, plan, opts.stick, opts.fast_frame_hz, presenter is not None
-        )
-    else:
-        driver = ProcessDriver(exp, lab, plan, opts.stick)
+    prepare_out_dir(out_dir)
+    # the name is reserved (and locked) until the record has its final name: no other run
+    # takes it, and no recover / resume touches the partial while this run writes it
+    name_lock = reserve_record(out_dir, stem or plan.file_stem())
     try:
-        return _phases(plan, exp, lab, final, attrs, opts, presenter, driver)
+        final = name_lock.final
+        attrs = _start_attrs(plan, exp, lab, opts) | (extra_attrs or {})
+        if presenter is not None:
+            attrs |= presenter.screen.attrs()
+        driver: RunDriver
+        if opts.fast:
+            driver = VirtualClockDriver(
+                exp, lab, plan, opts.stick, opts.fast_frame_hz, presenter is not None
+            )
+        else:
+            driver = ProcessDriver(exp, lab, plan, opts.stick)
+        try:
+            return _phases(plan, exp, lab, final, attrs, opts, presenter, driver)
+        finally:
+            driver.close()
     finally:
-        driver.close()
+        name_lock.release()
 
 
 @dataclass(frozen=True)
@@ -344,7 +364,12 @@ def _phases(
         stops: list[StopWord] = []
         frame_log: FrameLogLike | None = None
         try:
-            with _stop_on_signals(driver.stop) as caught, driver.gc_paused():
+            with (
+                _stop_on_signals(driver.stop) as caught,
+                driver.gc_paused(),
+                _watching(opts, rec, presenter),
+                _on_display_lost(presenter, driver, writer),
+            ):
                 driver.go(rec, writer)
                 if presenter is not None:
                     frame_log = presenter.run_frames(
@@ -393,6 +418,37 @@ def _phases(
     return result
 
 
+@contextmanager
+def _on_display_lost(
+    presenter: RunPresenter | None, driver: RunDriver, writer: RecordWriter
+) -> Iterator[None]:
+    """If the display's X connection dies, stop the loop and leave a clean partial record.
+
+    The process ends right after (Xlib's rule); what is recorded stays in the ``.partial``
+    for ``trackexp recover`` or session resume, the ring is unlinked.
+    """
+    callbacks = getattr(getattr(presenter, "screen", None), "on_lost", None)
+    if callbacks is None:
+        yield
+        return
+
+    def lost() -> None:
+        driver.abandon()
+        _abandon(writer)
+        print(
+            f"trackexp: the record so far is kept in {writer.partial}; "
+            "`trackexp recover` it (a session resume does it too)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    callbacks.append(lost)
+    try:
+        yield
+    finally:
+        callbacks.remove(lost)
+
+
 def _finish(o: RunOutcome) -> RunResult:
     rec = o.rec
     rec.drain()
@@ -416,7 +472,7 @@ def _finish(o: RunOutcome) -> RunResult:
     reason = ""
     if input_faults:
         first = input_faults[0]
-        reason = f"input fault at t={first[0]:.3f} s: {first[1]} ({first[2]})"
+        reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
     final_attrs.update(
         complete=complete,
