@@ -13,6 +13,7 @@ from app.dynamics.controlled_element import ControlledElement
 from app.dynamics.forcing import ForcingFunction
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import Tick
+from app.record.layout import Col
 from hardware.device import NO_SAMPLE, InputDevice, StickSample
 
 __all__ = ["TaskSpec", "TrackingTask"]
@@ -126,27 +127,27 @@ class TrackingTask:
 
         i = self.ring.slot(k)
         c = self._c
-        c["t"][i] = t
-        c["ft"][i] = ft
-        c["u"][i] = u
-        c["y"][i] = y
-        c["e"][i] = ft - y
-        c["Kc"][i] = Kc
-        c["wb"][i] = wb
-        c["button"][i] = self.button
-        c["timing/tick"][i] = k
-        c["timing/deadline_ns"][i] = tick.deadline_ns
-        c["timing/wake_ns"][i] = tick.wake_ns
-        c["timing/missed"][i] = tick.missed
-        c["input/seq"][i] = sample.seq
-        c["input/valid"][i] = sample.valid
-        c["input/recv_ns"][i] = sample.recv_ns
-        c["input/age_s"][i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
+        c[Col.T][i] = t
+        c[Col.FT][i] = ft
+        c[Col.U][i] = u
+        c[Col.Y][i] = y
+        c[Col.E][i] = ft - y
+        c[Col.KC][i] = Kc
+        c[Col.WB][i] = wb
+        c[Col.BUTTON][i] = self.button
+        c[Col.TICK][i] = k
+        c[Col.DEADLINE_NS][i] = tick.deadline_ns
+        c[Col.WAKE_NS][i] = tick.wake_ns
+        c[Col.MISSED][i] = tick.missed
+        c[Col.SEQ][i] = sample.seq
+        c[Col.VALID][i] = sample.valid
+        c[Col.RECV_NS][i] = sample.recv_ns
+        c[Col.AGE_S][i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
 
         self.ce.step(u, t, self.dt)
         self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
 
     def finish_tick(self, k: int, work_ns: int) -> None:
         """Store the tick's work time and publish the row."""
-        self._c["timing/work_ns"][self.ring.slot(k)] = work_ns
+        self._c[Col.WORK_NS][self.ring.slot(k)] = work_ns
         self.ring.publish(k)

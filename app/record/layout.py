@@ -29,6 +29,30 @@ TICK_DATASETS: dict[str, str] = {
     "input/recv_ns": "i8",  # monotonic receive time of the sample used
 }
 
+
+class Col:
+    """The per-tick dataset names (the keys of :data:`TICK_DATASETS`) for code that indexes
+    rows or columns by them, so that no name is typed twice."""
+
+    T = "t"
+    FT = "ft"
+    U = "u"
+    Y = "y"
+    E = "e"
+    KC = "Kc"
+    WB = "wb"
+    BUTTON = "button"
+    TICK = "timing/tick"
+    DEADLINE_NS = "timing/deadline_ns"
+    WAKE_NS = "timing/wake_ns"
+    WORK_NS = "timing/work_ns"
+    MISSED = "timing/missed"
+    AGE_S = "input/age_s"
+    SEQ = "input/seq"
+    VALID = "input/valid"
+    RECV_NS = "input/recv_ns"
+
+
 #: event datasets (variable length, measurement clock unless stated)
 EVENT_DATASETS: dict[str, str] = {
     "events/button_press_t": "f8",

@@ -25,6 +25,7 @@ from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
 from app.loop.runner import TickRunner, gc_paused
 from app.loop.scheduler import Scheduler
 from app.record.hdf5 import RecordWriter
+from app.record.layout import Col
 from app.run.build import build_device, build_task, loop_builder
 from app.run.plan import RunPlan
 from app.run.recorder import Recorder, RecorderThread
@@ -96,11 +97,11 @@ def _state(ring: StateRing) -> State:
     if row is None:
         return None
     return (
-        int(row["timing/tick"]),
-        float(row["t"]),
-        float(row["ft"]),
-        float(row["y"]),
-        int(row["input/recv_ns"]),
+        int(row[Col.TICK]),
+        float(row[Col.T]),
+        float(row[Col.FT]),
+        float(row[Col.Y]),
+        int(row[Col.RECV_NS]),
     )
 
 

@@ -10,6 +10,7 @@ from app.loop.ring import StateRing
 from app.loop.runner import run_ticks
 from app.loop.scheduler import Scheduler
 from app.loop.task import TaskSpec, TrackingTask
+from app.record.layout import Col
 from app.run.build import build_ce, build_forcing
 from app.stick.simulated import SimulatedStick, build_pilot
 
@@ -52,8 +53,8 @@ class PilotScript:
         run_ticks(task, Scheduler(VirtualClock(0), rate), 0, lambda: 0)
         n = spec.n_ticks
         self.rate_hz = rate_hz
-        self.angles: np.ndarray = ring.cols["u"][:n].copy()
-        self.pressed: np.ndarray = ring.cols["button"][:n].astype(bool)
+        self.angles: np.ndarray = ring.cols[Col.U][:n].copy()
+        self.pressed: np.ndarray = ring.cols[Col.BUTTON][:n].astype(bool)
 
     def value(self, t: float) -> tuple[float, bool]:
         k = int(t * self.rate_hz)
