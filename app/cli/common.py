@@ -6,11 +6,14 @@ import argparse
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.config import ExperimentConfig, LabConfig, load_config
 from app.config.loader import parse_override
 from app.errors import ConfigError, UserError
+
+if TYPE_CHECKING:  # pygame is imported only when a screen is opened
+    from app.display.presenter import Presenter
 
 SCREENS = ("offscreen", "none", "window", "fullscreen")
 #: seeds are stored as 64-bit integers in records and manifests
@@ -155,7 +158,7 @@ def load_configs(
 
 
 @contextmanager
-def open_presenter(lab: LabConfig, display: str) -> Iterator[Any | None]:
+def open_presenter(lab: LabConfig, display: str) -> Iterator[Presenter | None]:
     """A Presenter on the lab's screen, or None for ``--screen none``."""
     if lab.screen.mode == "none":
         yield None

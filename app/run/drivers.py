@@ -14,8 +14,9 @@ run, score) over a :class:`RunDriver`:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager
-from typing import Protocol
+from typing import Protocol, TypedDict
 
 from app.config import ExperimentConfig, LabConfig
 from app.errors import UserError
@@ -37,8 +38,12 @@ __all__ = ["FrameOptions", "ProcessDriver", "RunDriver", "State", "VirtualClockD
 State = tuple[int, float, float, float, int] | None
 
 
-class FrameOptions(dict[str, object]):
+class FrameOptions(TypedDict, total=False):
     """Keyword arguments a driver passes to ``Presenter.run_frames``."""
+
+    paced: bool | None
+    clock_ns: Callable[[], int] | None
+    refresh_hz: float | None
 
 
 class RunDriver(Protocol):

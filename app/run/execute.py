@@ -85,10 +85,14 @@ def _watching(opts: RunOptions, rec: Recorder, presenter: Any) -> AbstractContex
 class FrameLogLike(Protocol):
     """What a presenter's frame log gives the record (:class:`app.display.presenter.FrameLog`)."""
 
-    flip_ns: Any
-    tick: Any
-    aborted: bool
-    stop_word: str
+    @property
+    def flip_ns(self) -> Any: ...
+    @property
+    def tick(self) -> Any: ...
+    @property
+    def aborted(self) -> bool: ...
+    @property
+    def stop_word(self) -> str: ...
 
     def __len__(self) -> int: ...
     def stats(self) -> Any: ...
@@ -107,7 +111,13 @@ class RunPresenter(Protocol):
     def wait_ready(self, auto: bool) -> str: ...
     def countdown(self, seconds: int = 3, auto_fast: bool = False) -> str: ...
     def run_frames(
-        self, source: Callable[[], State], done: Callable[[], bool], **options: Any
+        self,
+        source: Callable[[], State],
+        done: Callable[[], bool],
+        *,
+        paced: bool | None = None,
+        clock_ns: Callable[[], int] | None = None,
+        refresh_hz: float | None = None,
     ) -> FrameLogLike: ...
     def show_score(self, rmse_deg: float, hold_s: float, auto: bool) -> str: ...
 
