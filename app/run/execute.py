@@ -389,7 +389,7 @@ def _phases(
                         stops.append(StopWord(frame_log.stop_word))
                         driver.stop()
                 driver.wait()
-            driver.end()
+                driver.end()  # inside the watch: it shows the run's final totals
         except Exception as exc:
             _abandon(writer)
             writer = None
