@@ -9,8 +9,11 @@ from app.config import ExperimentConfig, load_config
 from app.stick.simulated import PilotScript
 
 
-def _script(seed: int, G: float = 2.94) -> PilotScript:
-    exp = load_config(ExperimentConfig)
+SCHEDULED = {"pilot.detection": "scheduled"}
+
+
+def _script(seed: int, G: float = 2.94, overrides: dict | None = None) -> PilotScript:
+    exp = load_config(ExperimentConfig, None, SCHEDULED if overrides is None else overrides)
     return PilotScript(
         exp, display="compensatory", G=G, realization=2, run_in_s=5.0, rate_hz=100.0, seed=seed
     )
@@ -18,7 +21,7 @@ def _script(seed: int, G: float = 2.94) -> PilotScript:
 
 def test_press_at_m_pilot_and_stick_limits() -> None:
     s = _script(1)
-    exp = load_config(ExperimentConfig)
+    exp = load_config(ExperimentConfig, None, SCHEDULED)
     first = int(np.argmax(s.pressed))
     # M_pilot = M + dM on the measurement clock; the script's clock starts at the run-in
     assert first / 100.0 == pytest.approx(5.0 + exp.M_s + exp.pilot.dM_s, abs=0.011)
@@ -34,7 +37,9 @@ def test_deterministic_per_seed_and_no_press_without_transition() -> None:
 
 
 def test_dm_spread_moves_the_press_per_seed_within_bounds() -> None:
-    exp = load_config(ExperimentConfig, None, {"pilot.dM_s": 3.0, "pilot.dM_spread_s": 2.0})
+    exp = load_config(
+        ExperimentConfig, None, {"pilot.dM_s": 3.0, "pilot.dM_spread_s": 2.0, **SCHEDULED}
+    )
     presses = []
     for seed in range(12):
         s = PilotScript(
@@ -49,3 +54,14 @@ def test_dm_spread_moves_the_press_per_seed_within_bounds() -> None:
         presses.append(int(np.argmax(s.pressed)) / 100.0 - 5.0 - exp.M_s)
     assert all(1.0 - 0.011 <= d <= 5.0 + 0.011 for d in presses)
     assert len({round(d, 2) for d in presses}) > 6  # really spread
+
+
+def test_perceived_press_comes_after_the_change_and_varies() -> None:
+    # default detection: the participant notices the change itself, some time after M
+    presses = []
+    for seed in range(4):
+        s = _script(seed, G=100.0, overrides={})
+        assert s.pressed.any()
+        presses.append(int(np.argmax(s.pressed)) / 100.0 - 5.0 - 35.0)
+    assert all(0.3 < d < 10.0 for d in presses), presses
+    assert len(set(presses)) == 4

@@ -86,6 +86,35 @@ class PilotConfig:
     dM_spread_s: NonNegative = 0.0
     G_pilot: NonNegative = 0.0
     press_duration_s: Positive = 0.3
+    #: which pilot: "experiment" (the seed's identified participants, Appendix E, with a
+    #: derived DYN2 pilot and the identified VAF as remnant) or "var" (Table 1, the seed's
+    #: simulation pilot; w_nm, z_nm, dyn*_w_c, dyn*_tau_e and P_n above apply to it)
+    parameter_set: Literal["var", "experiment"] = "experiment"
+    #: "perceived": the participant presses when it notices the change in what it sees,
+    #: then adapts; "scheduled": press and adaptation at M + dM_s (the seed's simulations)
+    detection: Literal["perceived", "scheduled"] = "perceived"
+    #: perceived detection: population mean thresholds in units of the participant's own
+    #: running spread of the perceived e and de/dt, and their spread between participants
+    detect_k_e: Positive = 4.0
+    detect_k_de: Positive = 4.5
+    detect_k_spread: NonNegative = 0.3
+    #: reaction time from noticing to pressing: population mean and spread between
+    #: participants [s], per-run coefficient of variation (lognormal)
+    reaction_time_s: Positive = 0.8
+    reaction_time_spread_s: NonNegative = 0.15
+    reaction_time_cv: NonNegative = 0.3
+    #: perceptual lag of e [s] and memory of the running spread [s]
+    perception_tau_s: Positive = 0.1
+    spread_memory_s: Positive = 15.0
+    #: adaptation sigmoid centred this long after the press [s]
+    adapt_delay_s: NonNegative = 0.5
+    #: spread between participants of ln K_p and of tau_e [s]
+    gain_spread: NonNegative = 0.12
+    delay_spread_s: NonNegative = 0.015
+    #: pursuit feedforward K_ff H_CE^-1 e^(-s tau) / (T s + 1)^2 on the visible target
+    feedforward_gain: NonNegative = 0.6
+    feedforward_delay_s: NonNegative = 0.2
+    feedforward_filter_s: Positive = 0.15
 
 
 @dataclass(frozen=True, config=_STRICT)

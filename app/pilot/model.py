@@ -32,6 +32,7 @@ __all__ = [
     "open_loop_response",
     "pilot_response",
     "remnant_gain",
+    "remnant_gain_for_vaf",
     "remnant_variance_integral",
     "solve_pilot_gain",
     "var_pilot",
@@ -286,6 +287,57 @@ def remnant_gain(
     sigma_uft2 = float(np.sum(amp**2 / 2.0 * np.abs(u_ft) ** 2))
     integral = remnant_variance_integral(pilot, Kc, wb, tau_n, delay)
     return math.sqrt(P_n / (1.0 - P_n) * math.pi * sigma_uft2 / integral)
+
+
+def remnant_gain_for_vaf(
+    vaf: float,
+    pilot: PilotParams,
+    Kc: float,
+    wb: float,
+    amp_deg: tuple[float, ...] | np.ndarray,
+    w_rad: tuple[float, ...] | np.ndarray,
+    tau_n: float = 0.06,
+    delay: str = "exact",
+) -> float:
+    """Remnant gain ``K_n`` that gives the pilot model a variance accounted for ``vaf``.
+
+    An identified linear pilot ``u_hat = H_p e`` accounts for everything in ``u`` except the
+    remnant ``n`` added at the pilot's output, so ``1 - VAF = sigma_n^2 / sigma_u^2`` with
+    ``sigma_n^2 = K_n^2 / (4 tau_n)`` (unit-intensity white noise through
+    ``1 / (tau_n s + 1)^2``) and ``sigma_u^2 = sigma_uft^2 + K_n^2 I / pi``, ``I`` the integral
+    of Eq. C.8's denominator. Solving for ``K_n``:
+
+    ``K_n^2 (1 / (4 tau_n) - (1 - VAF) I / pi) = (1 - VAF) sigma_uft^2``.
+
+    Parameters
+    ----------
+    vaf : float
+        Variance accounted for, in (0, 1].
+    pilot, Kc, wb, amp_deg, w_rad, tau_n, delay
+        As in :func:`remnant_gain`.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        If ``vaf`` is out of range or unreachable (the closed loop amplifies the remnant so
+        much that no ``K_n`` gives it).
+    """
+    if not 0.0 < vaf <= 1.0:
+        raise ValueError(f"vaf must be in (0, 1], got {vaf}")
+    amp = np.asarray(amp_deg, dtype=float)
+    w = np.asarray(w_rad, dtype=float)
+    u_ft, _ = closed_loop_u_responses(w, pilot, Kc, wb, delay)
+    sigma_uft2 = float(np.sum(amp**2 / 2.0 * np.abs(u_ft) ** 2))
+    integral = remnant_variance_integral(pilot, Kc, wb, tau_n, delay)
+    rest = 1.0 - vaf
+    denom = 1.0 / (4.0 * tau_n) - rest * integral / math.pi
+    if denom <= 0.0:
+        raise ValueError(f"a VAF of {vaf} cannot be reached with this pilot and CE")
+    return math.sqrt(rest * sigma_uft2 / denom)
 
 
 def _log_mag_phase(

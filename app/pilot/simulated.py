@@ -183,6 +183,35 @@ class SimulatedPilot:
         float
             Stick angle [deg], clipped to +/- ``max_deflection_deg``.
         """
+        return self._clip(self._feedback(t, e_deg))
+
+    def observe(self, t: float, ft_deg: float, y_deg: float) -> float:
+        """One loop tick from what the display shows: the pilot acts on ``e = f_t - y``.
+
+        Parameters
+        ----------
+        t : float
+            Measurement-clock time [s].
+        ft_deg, y_deg : float
+            Target and controlled-element output shown at ``t`` [deg].
+
+        Returns
+        -------
+        float
+            Stick angle [deg], clipped.
+        """
+        return self.step(t, ft_deg - y_deg)
+
+    def _clip(self, u: float) -> float:
+        lim = self.max_deflection_deg
+        if u > lim:
+            return lim
+        if u < -lim:
+            return -lim
+        return u
+
+    def _feedback(self, t: float, e_deg: float) -> float:
+        """Feedback path and remnant, unclipped (also stored as ``u_linear``)."""
         Kp, Ke, tau_e, Kn = self.params(t)
 
         hist = self._hist
@@ -215,12 +244,6 @@ class SimulatedPilot:
         c11, c12, c21, c22, d1, d2 = self._rem
         self._r1 = c11 * r1 + c12 * r2 + d1 * w
         self._r2 = c21 * r1 + c22 * r2 + d2 * w
-
-        lim = self.max_deflection_deg
-        if u > lim:
-            return lim
-        if u < -lim:
-            return -lim
         return u
 
     @property

@@ -69,6 +69,7 @@ def build_device(
         rate_hz=lab.loop.rate_hz,
         seed=plan.seed,
         fast=fast,
+        participant=plan.participant,
     )
 
 

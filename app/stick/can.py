@@ -30,6 +30,7 @@ def can_device(
     rate_hz: int,
     seed: int,
     fast: bool = False,
+    participant: str = "",
 ) -> InputDevice:
     """Factory registered as ``--stick can``: reads the bus named in the lab file."""
     from app.errors import UserError

@@ -14,7 +14,14 @@ import numpy as np
 
 from app.config import ExperimentConfig, LabConfig
 from app.dynamics.forcing import ForcingFunction
-from app.pilot.simulated import SimulatedPilot, make_simulated_pilot
+from app.pilot.participant import (
+    DetectionSettings,
+    FeedforwardSettings,
+    SimulatedParticipant,
+    participant_traits,
+    pilot_pair,
+)
+from app.pilot.simulated import SimulatedPilot
 from hardware.device import NO_SAMPLE, ButtonEdge, InputDevice, StickSample
 
 __all__ = ["SimulatedStick", "build_pilot", "simulated_device"]
@@ -35,8 +42,17 @@ def build_pilot(
     realization: int,
     rate_hz: float,
     seed: int,
+    display: str = "compensatory",
+    participant: str = "",
 ) -> SimulatedPilot:
-    """The seed's pilot for one run: VAR parameters for the configured CE, K_n from Eq. C.8."""
+    """The simulated participant of one run (SPEC section 3; :mod:`app.pilot.participant`).
+
+    The configured parameter set (``experiment`` by default, or ``var``) with the
+    participant's own traits (drawn from its number), the remnant of Eq. C.8 (``var``) or of
+    the identified VAF (``experiment``), the pursuit feedforward, and a press that comes
+    from the participant's perception (``detection: perceived``) or at ``M + dM``
+    (``scheduled``, the seed's simulations).
+    """
     pc = exp.pilot
     fc = exp.forcing
     # K_n depends on the forcing function's amplitudes and frequencies only
@@ -46,26 +62,65 @@ def build_pilot(
         phase_rad=fc.realizations[realization],
         base_period_s=fc.base_period_s,
     )
-    return make_simulated_pilot(
+    dyn1 = (exp.dyn1.Kc, exp.dyn1.wb)
+    dyn2 = (exp.dyn2.Kc, exp.dyn2.wb)
+    traits = participant_traits(
+        participant,
+        k_e=pc.detect_k_e,
+        k_de=pc.detect_k_de,
+        k_spread=pc.detect_k_spread,
+        reaction_time_s=pc.reaction_time_s,
+        reaction_time_spread_s=pc.reaction_time_spread_s,
+        gain_spread=pc.gain_spread,
+        delay_spread_s=pc.delay_spread_s,
+    )
+    p1, p2, Kn1, Kn2 = pilot_pair(
+        pc.parameter_set,
+        display,
+        dyn1,
+        dyn2,
         forcing,
-        (exp.dyn1.Kc, exp.dyn1.wb),
-        (exp.dyn2.Kc, exp.dyn2.wb),
-        transition=G > 0,
-        M=exp.M_s,
-        dt=1.0 / rate_hz,
-        seed=seed,
-        G_pilot=pc.G_pilot if pc.G_pilot > 0 else max(G, 0.0),
-        dM=_run_dM(pc.dM_s, pc.dM_spread_s, seed),
-        Kp_mult=pc.Kp_mult,
+        Kp_mult=pc.Kp_mult * traits.Kp_mult,
+        tau_e_shift=traits.tau_e_shift,
         P_n=pc.P_n,
         var1=(pc.dyn1_w_c, pc.dyn1_tau_e),
         var2=(pc.dyn2_w_c, pc.dyn2_tau_e),
         tau_n=pc.tau_n,
-        max_deflection_deg=exp.max_deflection_deg,
-        press_duration_s=pc.press_duration_s,
         w_nm=pc.w_nm,
         z_nm=pc.z_nm,
     )
+    transition = G > 0
+    perceived = pc.detection == "perceived"
+    pilot = SimulatedParticipant(
+        p1,
+        p2,
+        Kn1,
+        Kn2,
+        pc.G_pilot if pc.G_pilot > 0 else (G if transition else 1.0),
+        1.0 / rate_hz,
+        seed,
+        traits=traits,
+        detection=DetectionSettings(
+            perceived=perceived,
+            perception_tau_s=pc.perception_tau_s,
+            spread_memory_s=pc.spread_memory_s,
+            reaction_time_cv=pc.reaction_time_cv,
+            adapt_delay_s=pc.adapt_delay_s,
+        ),
+        feedforward=FeedforwardSettings(
+            pc.feedforward_gain, pc.feedforward_delay_s, pc.feedforward_filter_s
+        ),
+        display=display,
+        ce_model1=dyn1,
+        ce_model2=dyn2,
+        adapt=transition,
+        tau_n=pc.tau_n,
+        max_deflection_deg=exp.max_deflection_deg,
+        press_duration_s=pc.press_duration_s,
+    )
+    if not perceived and transition:
+        pilot.schedule(exp.M_s + _run_dM(pc.dM_s, pc.dM_spread_s, seed))
+    return pilot
 
 
 class SimulatedStick(InputDevice):
@@ -100,9 +155,9 @@ class SimulatedStick(InputDevice):
         return edges
 
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
-        # compensatory: the pilot sees e; pursuit: it sees f_t and y and, like the
-        # adaptive pilots the seed cites, acts on their difference
-        u = self.pilot.step(t, ft_deg - y_deg)
+        # the pilot sees what the display shows: e (and, in pursuit, f_t for its
+        # feedforward); a SimulatedParticipant also watches it for the change
+        u = self.pilot.observe(t, ft_deg, y_deg)
         if now_ns >= self._next_sample_ns:
             self._seq += 1
             self._sample = StickSample(u, True, t, now_ns, self._seq)
@@ -163,6 +218,7 @@ def simulated_device(
     rate_hz: int,
     seed: int,
     fast: bool = False,
+    participant: str = "",
 ) -> InputDevice:
     """Factory registered as ``--stick sim``.
 
@@ -171,7 +227,7 @@ def simulated_device(
     thread, receiver thread, decode, staleness, edges), in ``--fast`` through
     the codec alone.
     """
-    pilot = build_pilot(exp, G, realization, rate_hz, seed)
+    pilot = build_pilot(exp, G, realization, rate_hz, seed, display, participant)
     stick = SimulatedStick(pilot, lab.stick.device_rate_hz, display)
     if not lab.stick.sim_via_can:
         return stick
@@ -216,7 +272,7 @@ class PilotScript:
     ) -> None:
         from app.run.build import build_ce, build_forcing
 
-        pilot = build_pilot(exp, G, realization, rate_hz, seed)
+        pilot = build_pilot(exp, G, realization, rate_hz, seed, display)
         forcing = build_forcing(exp, realization, run_in_s)
         ce = build_ce(exp, G)
         dt = 1.0 / rate_hz
@@ -226,7 +282,7 @@ class PilotScript:
         self.pressed = np.zeros(n, dtype=bool)
         for k in range(n):
             t = k * dt - run_in_s
-            u = pilot.step(t, forcing.value(t) - ce.y)
+            u = pilot.observe(t, forcing.value(t), ce.y)
             ce.step(u, t, dt)
             self.angles[k] = u
             self.pressed[k] = pilot.button(t)
