@@ -8,7 +8,6 @@ import pytest
 from app.config import ExperimentConfig, load_config
 from app.stick.simulated import PilotScript
 
-
 SCHEDULED = {"pilot.detection": "scheduled"}
 
 
