@@ -95,9 +95,14 @@ class PilotConfig:
     detection: Literal["perceived", "scheduled"] = "perceived"
     #: perceived detection: population mean thresholds in units of the participant's own
     #: running spread of the perceived e and de/dt, and their spread between participants
-    detect_k_e: Positive = 4.0
+    detect_k_e: Positive = 3.6
     detect_k_de: Positive = 4.5
-    detect_k_spread: NonNegative = 0.3
+    detect_k_spread: NonNegative = 0.4
+    #: pursuit only: threshold on the mismatch between the seen rate of y and the rate the
+    #: participant's internal DYN1 model predicts from its stick (fraction of the seen rate's
+    #: running RMS), mean and spread between participants
+    detect_k_y: Positive = 2.0
+    detect_k_y_spread: NonNegative = 0.4
     #: reaction time from noticing to pressing: population mean and spread between
     #: participants [s], per-run coefficient of variation (lognormal)
     reaction_time_s: Positive = 0.8
@@ -112,9 +117,9 @@ class PilotConfig:
     gain_spread: NonNegative = 0.12
     delay_spread_s: NonNegative = 0.015
     #: pursuit feedforward K_ff H_CE^-1 e^(-s tau) / (T s + 1)^2 on the visible target
-    feedforward_gain: NonNegative = 0.6
+    feedforward_gain: NonNegative = 0.1
     feedforward_delay_s: NonNegative = 0.2
-    feedforward_filter_s: Positive = 0.15
+    feedforward_filter_s: Positive = 0.3
 
 
 @dataclass(frozen=True, config=_STRICT)

@@ -179,6 +179,10 @@ class ParticipantTraits:
         Detection thresholds on the perceived error and error rate, in units of their spread.
     reaction_time_s : float
         Mean reaction time [s] (per run lognormal about it).
+    k_y : float
+        Pursuit only: detection threshold on the mismatch between the seen rate of ``y`` and
+        the rate the participant's internal CE model predicts from its own stick, as a
+        fraction of the running RMS of the seen rate.
     """
 
     Kp_mult: float = 1.0
@@ -186,6 +190,7 @@ class ParticipantTraits:
     k_e: float = 4.0
     k_de: float = 4.5
     reaction_time_s: float = 0.8
+    k_y: float = 2.0
 
 
 def participant_traits(
@@ -198,6 +203,8 @@ def participant_traits(
     reaction_time_spread_s: float,
     gain_spread: float,
     delay_spread_s: float,
+    k_y: float = 2.0,
+    k_y_spread: float = 0.0,
 ) -> ParticipantTraits:
     """The traits of a participant, drawn from its number alone (the same every run).
 
@@ -209,6 +216,8 @@ def participant_traits(
         Population means.
     k_spread, reaction_time_spread_s, gain_spread, delay_spread_s : float
         Population standard deviations (gain: of ``ln K_p``).
+    k_y, k_y_spread : float
+        Mean and spread of the pursuit model-mismatch threshold.
 
     Returns
     -------
@@ -216,17 +225,18 @@ def participant_traits(
     """
     text = str(participant).strip().lstrip("Pp")
     if text == "":
-        return ParticipantTraits(1.0, 0.0, k_e, k_de, reaction_time_s)
+        return ParticipantTraits(1.0, 0.0, k_e, k_de, reaction_time_s, k_y)
     if not text.isdigit():
         raise ValueError(f"participant must be a number, got {participant!r}")
     rng = np.random.default_rng([int(text), 0x50415254])
-    z = rng.standard_normal(5)
+    z = rng.standard_normal(6)
     return ParticipantTraits(
         Kp_mult=float(math.exp(gain_spread * z[0])),
         tau_e_shift=float(np.clip(delay_spread_s * z[1], -2 * delay_spread_s, 2 * delay_spread_s)),
         k_e=float(max(2.0, k_e + k_spread * z[2])),
         k_de=float(max(2.0, k_de + k_spread * z[3])),
         reaction_time_s=float(max(0.2, reaction_time_s + reaction_time_spread_s * z[4])),
+        k_y=float(max(0.1, k_y + k_y_spread * z[5])),
     )
 
 
@@ -268,6 +278,9 @@ class DetectionSettings:
     arm_s : float
         Earliest detection [s, measurement clock]; the run-in and the first seconds only
         teach the spread.
+    anchor_s : float
+        Pursuit: the internal model's predicted rate of ``y`` is pulled towards the seen one
+        with this time constant [s], so only a recent mismatch counts.
     """
 
     perceived: bool = True
@@ -276,6 +289,7 @@ class DetectionSettings:
     reaction_time_cv: float = 0.3
     adapt_delay_s: float = 0.5
     arm_s: float = 0.0
+    anchor_s: float = 1.0
 
 
 class SimulatedParticipant(SimulatedPilot):
@@ -364,6 +378,11 @@ class SimulatedParticipant(SimulatedPilot):
         self._press: float | None = None
         self._detected_t: float | None = None
         self._ep = 0.0
+        self._yp = 0.0
+        self._vhat = 0.0
+        self._vlag = 0.0
+        self._ms_v = 0.0
+        self._u_prev = 0.0
         self._ms_e = 0.0
         self._ms_de = 0.0
         self._n_seen = 0
@@ -393,7 +412,7 @@ class SimulatedParticipant(SimulatedPilot):
         """When the button is (to be) pressed [s]: detection + reaction time; None so far."""
         return self._press
 
-    def _perceive(self, t: float, e: float) -> None:
+    def _perceive(self, t: float, e: float, y: float) -> None:
         d = self.detection
         dt = self.dt
         # first-order perceptual lag; its derivative is the perceived rate
@@ -401,10 +420,29 @@ class SimulatedParticipant(SimulatedPilot):
         ep_new = self._ep + a * (e - self._ep)
         de = (ep_new - self._ep) / dt
         self._ep = ep_new
+        mismatch = 0.0
+        if self.display == "pursuit":
+            # y is on the screen: its seen rate against the rate the internal model (DYN1
+            # until adapted) predicts from the participant's own stick, anchored to the seen
+            # one so that only a recent mismatch counts; the perceptual lag is applied to
+            # the prediction too, so an unchanged CE gives no mismatch
+            yp_new = self._yp + a * (y - self._yp)
+            v_seen = (yp_new - self._yp) / dt
+            self._yp = yp_new
+            inv_k, wb_over_k = self._ffm1
+            mismatch = abs(v_seen - self._vlag)
+            v_dot = (self._u_prev - wb_over_k * self._vhat) / inv_k
+            v_dot += (v_seen - self._vlag) / d.anchor_s
+            self._vhat += dt * v_dot
+            self._vlag += a * (self._vhat - self._vlag)
+            self._ms_v += max(1.0 / (self._n_seen + 1), dt / d.spread_memory_s) * (
+                v_seen * v_seen - self._ms_v
+            )
         if self._press is None and t >= d.arm_s and self._n_seen * dt >= 2.0:
             ke = self.traits.k_e * math.sqrt(self._ms_e)
             kd = self.traits.k_de * math.sqrt(self._ms_de)
-            if abs(ep_new) > ke or abs(de) > kd:
+            ky = self.traits.k_y * math.sqrt(self._ms_v)
+            if abs(ep_new) > ke or abs(de) > kd or (mismatch > ky > 0.0):
                 self._detected_t = t
                 self._press = t + self._rt
                 if self.adapt:
@@ -459,12 +497,14 @@ class SimulatedParticipant(SimulatedPilot):
         """
         e = ft_deg - y_deg
         if self.detection.perceived:
-            self._perceive(t, e)
+            self._perceive(t, e, y_deg)
         u = self._feedback(t, e)
         if self.display == "pursuit" and self.feedforward.gain != 0.0:
             u += self._feedforward(t, ft_deg)
         self.u_linear = u
-        return self._clip(u)
+        out = self._clip(u)
+        self._u_prev = out
+        return out
 
     def schedule(self, M_pilot: float) -> None:
         """Scheduled detection (``perceived=False``): press at ``M_pilot`` and adapt there."""

@@ -73,6 +73,8 @@ def build_pilot(
         reaction_time_spread_s=pc.reaction_time_spread_s,
         gain_spread=pc.gain_spread,
         delay_spread_s=pc.delay_spread_s,
+        k_y=pc.detect_k_y,
+        k_y_spread=pc.detect_k_y_spread,
     )
     p1, p2, Kn1, Kn2 = pilot_pair(
         pc.parameter_set,
