@@ -228,7 +228,13 @@ def main(argv: list[str] | None = None) -> int:
         ours_m = _mean_of_participant_means(pm[d])
         seed_w, seed_m = SEED_CROSSOVER[d]
         check(f"DYN1 crossover, {d} [rad/s]", ours_w, seed_w, True, "(reference)")
-        check(f"DYN1 phase margin, {d} [deg]", ours_m, seed_m, abs(ours_m - seed_m) <= 10.0, "+/-10 deg")
+        check(
+            f"DYN1 phase margin, {d} [deg]",
+            ours_m,
+            seed_m,
+            abs(ours_m - seed_m) <= 10.0,
+            "+/-10 deg",
+        )
     for case, seed_row in SEED_TABLE9.items():
         d = "compensatory" if case.startswith("C") else "pursuit"
         r = summary.get((d, case), {})
