@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 import os
 import subprocess
@@ -213,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                 ok = ours < comp_lag[G_VALUES.index(G)]
                 target = "< compensatory"
             check(f"detection lag {d}, G = {G:g} [s] (n = {r.get('n', 0)})", ours, seed, ok, target)
-    dec = all(a > b for a, b in zip(comp_lag, comp_lag[1:], strict=False))
+    dec = all(a > b for a, b in itertools.pairwise(comp_lag))
     rows.append(
         (
             "compensatory lag decreasing with G",
