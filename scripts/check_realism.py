@@ -31,6 +31,7 @@ import csv
 import itertools
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -177,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     t_all = time.perf_counter() - t0
     load1 = os.getloadavg()
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = ru.ru_utime + ru.ru_stime
 
     summary = {(r["display"], r["case"]): r for r in read_csv(report / "summary.csv")}
     lags = {(r["display"], float(r["G"]), r["quantity"]): r for r in read_csv(report / "lags.csv")}
@@ -269,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     n_runs = sum(1 for p in sessions.rglob("*.h5") if "_train_" not in p.name)
     print(
         f"\n{met} of {total} targets met. {args.participants} participants, {n_runs} runs "
-        f"simulated in {t_sim:.0f} s ({args.jobs} jobs), analysed, total {t_all:.0f} s. "
+        f"simulated in {t_sim:.0f} s ({args.jobs} jobs), analysed, total {t_all:.0f} s wall, "
+        f"{cpu_s:.0f} s CPU of the subprocesses. "
         f"Load average (1/5/15 min) before {load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, "
         f"after {load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} on {os.cpu_count()} CPUs. "
         f"Records and report: {work}"

@@ -33,8 +33,8 @@ from app.pilot.participant import (
 from app.stick.simulated import build_pilot
 
 TRAITS = {
-    "k_e": 3.6,
-    "k_de": 4.5,
+    "k_e": 3.8,
+    "k_de": 4.8,
     "k_spread": 0.4,
     "reaction_time_s": 0.8,
     "reaction_time_spread_s": 0.15,
@@ -112,9 +112,9 @@ def test_traits_are_the_participants_own() -> None:
     b = participant_traits(4, **TRAITS)
     assert a != b
     nominal = participant_traits("", **TRAITS)
-    assert nominal == ParticipantTraits(1.0, 0.0, 3.6, 4.5, 0.8)
+    assert nominal == ParticipantTraits(1.0, 0.0, 3.8, 4.8, 0.8)
     many = [participant_traits(p, **TRAITS) for p in range(1, 201)]
-    assert np.mean([t.k_e for t in many]) == pytest.approx(3.6, abs=0.1)
+    assert np.mean([t.k_e for t in many]) == pytest.approx(3.8, abs=0.1)
     assert np.std([math.log(t.Kp_mult) for t in many]) == pytest.approx(0.12, abs=0.03)
     with pytest.raises(ValueError, match="number"):
         participant_traits("x1", **TRAITS)
@@ -137,7 +137,7 @@ def _participant(display: str, G: float, traits: ParticipantTraits, seed: int = 
         display=display,
         ce_model1=DYN1_EXPERIMENT,
         ce_model2=DYN2_EXPERIMENT,
-        adapt=G > 0,
+        ce_transition=(G, 35.0) if G > 0 else None,
     )
 
 
@@ -196,6 +196,11 @@ def test_dyn1_run_keeps_the_dyn1_pilot_even_after_a_false_alarm() -> None:
     _, _, kp = _fly(pilot, 0.0)
     assert pilot.press_time is not None  # threshold 1 sigma: it cries wolf
     assert np.all(kp == pilot.p1.Kp)
+    # it watches again after each unconfirmed press (3 s later) and presses again
+    ps = pilot.presses
+    assert len(ps) > 3 and ps[0] == pilot.press_time
+    assert all(b - a >= 3.0 for a, b in zip(ps, ps[1:], strict=False))
+    assert pilot.button(ps[1]) and not pilot.button(ps[1] - 0.01)
 
 
 def test_reaction_time_is_seeded_lognormal() -> None:

@@ -95,14 +95,14 @@ class PilotConfig:
     detection: Literal["perceived", "scheduled"] = "perceived"
     #: perceived detection: population mean thresholds in units of the participant's own
     #: running spread of the perceived e and de/dt, and their spread between participants
-    detect_k_e: Positive = 3.6
-    detect_k_de: Positive = 4.5
+    detect_k_e: Positive = 3.8
+    detect_k_de: Positive = 4.8
     detect_k_spread: NonNegative = 0.4
     #: pursuit only: threshold on the mismatch between the seen rate of y and the rate the
     #: participant's internal DYN1 model predicts from its stick (fraction of the seen rate's
     #: running RMS), mean and spread between participants
-    detect_k_y: Positive = 2.0
-    detect_k_y_spread: NonNegative = 0.4
+    detect_k_y: Positive = 2.5
+    detect_k_y_spread: NonNegative = 0.5
     #: reaction time from noticing to pressing: population mean and spread between
     #: participants [s], per-run coefficient of variation (lognormal)
     reaction_time_s: Positive = 0.8

@@ -281,6 +281,11 @@ class DetectionSettings:
     anchor_s : float
         Pursuit: the internal model's predicted rate of ``y`` is pulled towards the seen one
         with this time constant [s], so only a recent mismatch counts.
+    confirm_fraction : float
+        A press leads to the adaptation only if the CE has moved this fraction of its
+        transition by then.
+    rearm_s : float
+        After an unconfirmed press the participant watches again this much later [s].
     """
 
     perceived: bool = True
@@ -290,6 +295,8 @@ class DetectionSettings:
     adapt_delay_s: float = 0.5
     arm_s: float = 0.0
     anchor_s: float = 1.0
+    confirm_fraction: float = 0.05
+    rearm_s: float = 3.0
 
 
 class SimulatedParticipant(SimulatedPilot):
@@ -310,9 +317,12 @@ class SimulatedParticipant(SimulatedPilot):
     display : {"compensatory", "pursuit"}
     ce_model1, ce_model2 : tuple of float
         ``(K_c, w_b)`` of the participant's internal CE model before / after adapting.
-    adapt : bool
-        Whether a press is followed by the adaptation. False in a DYN1 run: after a false
-        alarm the identification phase finds the CE unchanged and the pilot stays DYN1.
+    ce_transition : tuple of float, optional
+        ``(G, M)`` of the CE's sigmoid (None: a DYN1 run). A press is followed by the
+        adaptation only if the CE has by then moved ``confirm_fraction`` of the way (the
+        seed's detection -> identification -> adjustment: identification finds no change
+        after a false alarm); otherwise the participant keeps its DYN1 pilot and watches
+        again after ``rearm_s``. The first press is the one the analysis counts.
     tau_n, max_deflection_deg, press_duration_s : float
         As in :class:`SimulatedPilot`.
     """
@@ -333,7 +343,7 @@ class SimulatedParticipant(SimulatedPilot):
         display: str,
         ce_model1: tuple[float, float],
         ce_model2: tuple[float, float],
-        adapt: bool = True,
+        ce_transition: tuple[float, float] | None = None,
         tau_n: float = 0.06,
         max_deflection_deg: float = 15.0,
         press_duration_s: float = 0.3,
@@ -346,7 +356,7 @@ class SimulatedParticipant(SimulatedPilot):
         self.detection = detection
         self.feedforward = feedforward
         self.display = display
-        self.adapt = bool(adapt)
+        self.ce_transition = ce_transition
         # each internal-model element on its own sigmoid: 1/K_c and w_b/K_c
         self._ffm1 = (1.0 / ce_model1[0], ce_model1[1] / ce_model1[0])
         self._ffm2 = (1.0 / ce_model2[0], ce_model2[1] / ce_model2[0])
@@ -376,6 +386,9 @@ class SimulatedParticipant(SimulatedPilot):
         super().reset()
         self.M_pilot = math.inf
         self._press: float | None = None
+        self._presses: list[float] = []
+        self._rearm = -math.inf
+        self._adapted = False
         self._detected_t: float | None = None
         self._ep = 0.0
         self._yp = 0.0
@@ -409,7 +422,7 @@ class SimulatedParticipant(SimulatedPilot):
 
     @property
     def press_time(self) -> float | None:
-        """When the button is (to be) pressed [s]: detection + reaction time; None so far."""
+        """First press [s]: first detection + reaction time; None so far."""
         return self._press
 
     def _perceive(self, t: float, e: float, y: float) -> None:
@@ -438,15 +451,12 @@ class SimulatedParticipant(SimulatedPilot):
             self._ms_v += max(1.0 / (self._n_seen + 1), dt / d.spread_memory_s) * (
                 v_seen * v_seen - self._ms_v
             )
-        if self._press is None and t >= d.arm_s and self._n_seen * dt >= 2.0:
+        if not self._adapted and t >= max(d.arm_s, self._rearm) and self._n_seen * dt >= 2.0:
             ke = self.traits.k_e * math.sqrt(self._ms_e)
             kd = self.traits.k_de * math.sqrt(self._ms_de)
             ky = self.traits.k_y * math.sqrt(self._ms_v)
             if abs(ep_new) > ke or abs(de) > kd or (mismatch > ky > 0.0):
-                self._detected_t = t
-                self._press = t + self._rt
-                if self.adapt:
-                    self.M_pilot = self._press + d.adapt_delay_s
+                self._press_at(t, t + self._rt)
         # running mean square: cumulative at first, then exponential with the memory
         self._n_seen += 1
         w = max(1.0 / self._n_seen, dt / d.spread_memory_s)
@@ -506,10 +516,35 @@ class SimulatedParticipant(SimulatedPilot):
         self._u_prev = out
         return out
 
+    def _press_at(self, detected: float, press: float) -> None:
+        if self._detected_t is None:
+            self._detected_t = detected
+            self._press = press
+        self._presses.append(press)
+        ct = self.ce_transition
+        if ct is not None and _weight(press, ct[0], ct[1]) >= self.detection.confirm_fraction:
+            self._adapted = True
+            self.M_pilot = press + self.detection.adapt_delay_s
+        else:
+            self._rearm = press + self.detection.rearm_s
+
+    @property
+    def presses(self) -> tuple[float, ...]:
+        """Every press so far [s] (a false alarm may be followed by a later press)."""
+        return tuple(self._presses)
+
+    def button(self, t: float) -> bool:
+        """Whether the simulated button is held at time ``t`` (any of the presses)."""
+        dur = self.press_duration_s
+        return any(p <= t < p + dur for p in self._presses)
+
     def schedule(self, M_pilot: float) -> None:
         """Scheduled detection (``perceived=False``): press at ``M_pilot`` and adapt there."""
+        self._detected_t = None
         self._press = float(M_pilot)
-        if self.adapt:
+        self._presses = [float(M_pilot)]
+        if self.ce_transition is not None:
+            self._adapted = True
             self.M_pilot = float(M_pilot)
 
 

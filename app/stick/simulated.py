@@ -115,7 +115,7 @@ def build_pilot(
         display=display,
         ce_model1=dyn1,
         ce_model2=dyn2,
-        adapt=transition,
+        ce_transition=(G, exp.M_s) if transition else None,
         tau_n=pc.tau_n,
         max_deflection_deg=exp.max_deflection_deg,
         press_duration_s=pc.press_duration_s,
