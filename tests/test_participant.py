@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -199,7 +200,7 @@ def test_dyn1_run_keeps_the_dyn1_pilot_even_after_a_false_alarm() -> None:
     # it watches again after each unconfirmed press (3 s later) and presses again
     ps = pilot.presses
     assert len(ps) > 3 and ps[0] == pilot.press_time
-    assert all(b - a >= 3.0 for a, b in zip(ps, ps[1:], strict=False))
+    assert all(b - a >= 3.0 for a, b in itertools.pairwise(ps))
     assert pilot.button(ps[1]) and not pilot.button(ps[1] - 0.01)
 
 
