@@ -20,7 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "that adapts with its own sigmoid (G_pilot, centre M + dM). Prints DYN1 and DYN2 "
             "crossover and margin, the minimum margin, and the simulation ROI (first "
             "phi_m <= limit up to M + dM); optionally plots phi_m(t). Pilots follow the "
-            "Verbal Adjustment Rules with K_p solved for the given CE."
+            "Verbal Adjustment Rules with K_p solved for the given CE; during the adaptation "
+            "each element of the pilot's state space (K_p, K_e = K_p tau_L, the delay or its "
+            "Pade coefficients) follows its own sigmoid (seed Appendix A, Eq. A.4)."
         ),
     )
     f = parser.add_argument
@@ -96,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
         limit_deg=args.limit,
         delay=args.delay,
     )
-    print(f"delay model: {args.delay}; K_p multiplier {args.kp_mult:g}")
+    print(
+        f"delay model: {args.delay}; K_p multiplier {args.kp_mult:g}; pilot transition: "
+        "each state-space element on its own sigmoid (Appendix A)"
+    )
     print(
         f"DYN1: Kc={args.Kc1:g} wb={args.wb1:g}  pilot Kp={p1.Kp:.6g} tau_L={p1.tau_L:.4g} s "
         f"tau_e={p1.tau_e:.4g} s  w_c={wc1:.4f} rad/s  phi_m={pm1:.2f} deg"
