@@ -257,18 +257,18 @@ def main(argv: list[str] | None = None) -> int:
         ours = float(r.get("subject_accuracy_pct") or "nan")
         check(f"participant's accuracy {case} [%]", ours, seed_row[0], True, "(reference)")
 
-    met = sum(r[4] == "yes" for r in rows if r[3] not in ("(reference)",))
-    total = sum(1 for r in rows if r[3] not in ("(reference)",))
+    met = sum(row[4] == "yes" for row in rows if row[3] != "(reference)")
+    total = sum(1 for row in rows if row[3] != "(reference)")
     header = ("quantity", "ours", "seed", "target", "met")
     if args.markdown:
         print("| " + " | ".join(header) + " |")
         print("|" + "---|" * len(header))
-        for r in rows:
-            print("| " + " | ".join(r) + " |")
+        for row in rows:
+            print("| " + " | ".join(row) + " |")
     else:
         widths = [max(len(str(x[i])) for x in (*rows, header)) for i in range(5)]
-        for r in (header, *rows):
-            print("  ".join(str(c).ljust(widths[i]) for i, c in enumerate(r)))
+        for row in (header, *rows):
+            print("  ".join(str(c).ljust(widths[i]) for i, c in enumerate(row)))
     n_runs = sum(1 for p in sessions.rglob("*.h5") if "_train_" not in p.name)
     print(
         f"\n{met} of {total} targets met. {args.participants} participants, {n_runs} runs "
