@@ -45,7 +45,7 @@ class PilotScript:
             raise ValueError(f"rate_hz {rate_hz}: expected a positive whole number of Hz")
         spec = TaskSpec(rate, run_in_s, exp.measurement_s, exp.max_deflection_deg)
         # the stick samples every tick: the script is the device, its rate is the sender's
-        stick = SimulatedStick(build_pilot(exp, G, realization, rate_hz, seed), rate_hz)
+        stick = SimulatedStick(build_pilot(exp, G, realization, rate_hz, seed, display), rate_hz)
         ring = StateRing.local(spec.n_ticks + 1, 64)
         task = TrackingTask(
             spec, build_forcing(exp, realization, run_in_s), build_ce(exp, G), stick, ring
