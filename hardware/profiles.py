@@ -180,10 +180,13 @@ class StickMapping(BaseModel):
     def _scale(self) -> StickMapping:
         if (self.scale is None) == (self.full_scale is None):
             raise _at("scale", "exactly one of scale (deg per unit) or full_scale")
-        if self.full_scale == 0:
-            raise _at("full_scale", "a non-zero signal value at full deflection")
-        if self.scale == 0:
-            raise _at("scale", "a non-zero number of degrees per signal unit")
+        # magnitudes, not only non-zero: a subnormal scale overflowed the encoder to inf
+        if self.full_scale is not None and not 1e-9 <= abs(self.full_scale) <= 1e12:
+            raise _at(
+                "full_scale", "a signal value at full deflection with 1e-9 <= |full_scale| <= 1e12"
+            )
+        if self.scale is not None and not 1e-9 <= abs(self.scale) <= 1e9:
+            raise _at("scale", "degrees per signal unit with 1e-9 <= |scale| <= 1e9")
         if self.sign not in (1.0, -1.0):
             raise _at("sign", f"1 or -1, got {self.sign:g}")
         return self

@@ -189,3 +189,45 @@ def test_random_frames_decode_to_readings_never_an_exception(
             assert math.isfinite(r.angle_deg)
             if not r.valid:
                 assert r.angle_deg == 0.0 and r.detail
+
+
+def _manifest_dict() -> dict[str, Any]:
+    from app.session.manifest import Attempt, Manifest, RunEntry
+
+    attempt = Attempt("pursuit_run_001_P1_r1.h5", "complete", 5.0, 3, "2026-01-01T00:00:00+00:00")
+    run = RunEntry(1, 1, "pursuit", "P1", 0.0, 1, 5.0, 3, attempts=[attempt])
+    m = Manifest("s", 1, "d", "n", {}, "t", "c", [], 0, ["pursuit"], "v", "x", "y", runs=[run])
+    return m.to_dict()
+
+
+def _paths(doc: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    out = [prefix]
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            out += _paths(v, (*prefix, k))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            out += _paths(v, (*prefix, i))
+    return out
+
+
+@SETTINGS
+@given(data=st.data())
+def test_tampered_manifest_is_a_clean_message_or_a_manifest(data: st.DataObject) -> None:
+    from app.session.manifest import Manifest
+
+    doc = _manifest_dict()
+    path = data.draw(st.sampled_from(_paths(doc)[1:]))
+    value = data.draw(documents)
+    node = doc
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+    try:
+        m = Manifest.from_dict(doc, "session.json")
+    except UserError as exc:
+        assert str(exc).startswith("session.json")
+        return
+    for run in m.runs:  # what resume relies on
+        assert all(isinstance(a.file, str) and "/" not in a.file for a in run.attempts)
+        assert isinstance(run.seed, int) and isinstance(run.G, float)
