@@ -17,7 +17,7 @@ import yaml
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode, Node
 
-__all__ = ["UniqueKeyLoader", "YamlFileError", "load_yaml_text", "read_yaml_file"]
+__all__ = ["UniqueKeyLoader", "YamlFileError", "load_yaml_text", "read_text_utf8", "read_yaml_file"]
 
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 

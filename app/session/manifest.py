@@ -307,12 +307,17 @@ class Manifest:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str) -> Manifest:
-        """Rebuild from :meth:`to_dict` output.
+        """Rebuild from :meth:`to_dict` output, validated by pydantic against the field types.
+
+        Every value is checked (types, ranges, statuses, unknown keys) and every record
+        name must be a plain ``.h5`` file name inside the session folder (a tampered
+        ``../../victim.h5`` would make resume open, recover or delete a file elsewhere).
 
         Raises
         ------
         UserError
-            When it is not a session manifest this version reads.
+            When it is not a session manifest this version reads (a :class:`ConfigError`
+            "session.json: runs.1.attempts.0.file: malformed session manifest: ...").
         """
         if data.get("format") != FORMAT:
             raise UserError(
