@@ -19,7 +19,7 @@ from app.record.hdf5 import read_record
 from app.run.build import loop_builder
 from app.run.execute import RunOptions, execute_run
 from app.run.plan import RunPlan, case_name, record_stem
-from app.session.runner import experiment_overrides, open_session, run_session
+from app.session.runner import experiment_values, open_session, run_session
 from app.session.runtable import load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,8 +53,8 @@ def _named_experiment(folder: Path) -> Path:
 def _configs(experiment_dir: Path) -> tuple[ExperimentConfig, LabConfig]:
     sets = ["experiment.M_s=1", "experiment.steady_state_s=1",
             "experiment.run_in_choices_s=[0.5]", "experiment.forcing.fade_in_s=0.25"]  # fmt: skip
-    over = {}
-    for item in experiment_overrides(load_experiment(experiment_dir).definition) + sets:
+    over = experiment_values(load_experiment(experiment_dir).definition)
+    for item in sets:
         key, value = parse_override(item)
         over[key.removeprefix("experiment.")] = value
     exp = load_config(ExperimentConfig, None, over)
