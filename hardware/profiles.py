@@ -46,7 +46,6 @@ from pydantic import (
     Field,
     StringConstraints,
     ValidationError,
-    model_validator,
 )
 
 from hardware.codec import ButtonBinding, Profile, StickBinding
@@ -151,8 +150,21 @@ _MODEL = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=Tru
 
 
 def _at(key: str, expected: str) -> ValueError:
-    # a model validator's error belongs to one of its fields: "@key: expected"
+    # a cross-field error belongs to one of the fields: "@key: expected"
     return ValueError(f"@{key}: {expected}")
+
+
+def _check_section(section: StickMapping | ButtonMapping, name: str, source: str) -> None:
+    try:
+        section.check_values()
+    except ValueError as exc:
+        key, _, expected = str(exc)[1:].partition(": ")
+        raise ProfileError(source, f"{name}.{key}", expected) from None
+
+
+def _check_values(m: CanMapping, source: str) -> None:
+    _check_section(m.stick, "stick", source)
+    _check_section(m.button, "button", source)
 
 
 class StickMapping(BaseModel):
@@ -176,8 +188,8 @@ class StickMapping(BaseModel):
     positive_signal: _NAME | None = None
     neutral_signal: _NAME | None = None
 
-    @model_validator(mode="after")
-    def _scale(self) -> StickMapping:
+    def check_values(self) -> None:
+        """Cross-field checks (why not a model validator: the DBC names are checked first)."""
         if (self.scale is None) == (self.full_scale is None):
             raise _at("scale", "exactly one of scale (deg per unit) or full_scale")
         # magnitudes, not only non-zero: a subnormal scale overflowed the encoder to inf
@@ -189,7 +201,6 @@ class StickMapping(BaseModel):
             raise _at("scale", "degrees per signal unit with 1e-9 <= |scale| <= 1e9")
         if self.sign not in (1.0, -1.0):
             raise _at("sign", f"1 or -1, got {self.sign:g}")
-        return self
 
     def deg_per_unit(self, max_deflection_deg: float) -> float:
         """Degrees per signal unit, the sign folded in."""
@@ -212,11 +223,10 @@ class ButtonMapping(BaseModel):
     valid_signal: _NAME | None = None
     valid_values: _RawValues = frozenset({1})
 
-    @model_validator(mode="after")
-    def _distinct(self) -> ButtonMapping:
+    def check_values(self) -> None:
+        """Cross-field checks, after the DBC names."""
         if self.pressed_values & self.released_values:
             raise _at("pressed_values", "raw values distinct from released_values")
-        return self
 
 
 class CanMapping(BaseModel):
@@ -276,8 +286,11 @@ def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
     )
 
 
-def validate_mapping(mapping: Any, source: str) -> CanMapping:
+def validate_mapping(mapping: Any, source: str, *, values: bool = True) -> CanMapping:
     """Check a parsed mapping file against :class:`CanMapping` (no DBC needed).
+
+    ``values=False`` leaves out the cross-field checks (scale or full_scale, sign, distinct
+    button values), which :func:`profile_from_mapping` makes after the DBC names.
 
     Raises
     ------
@@ -290,12 +303,14 @@ def validate_mapping(mapping: Any, source: str) -> CanMapping:
         if key in mapping and not isinstance(mapping[key], Mapping):
             raise ProfileError(source, key, "a mapping (key: value lines)")
     try:
-        return CanMapping.model_validate(mapping)
+        m = CanMapping.model_validate(mapping)
     except ValidationError as exc:
-        errors = exc.errors()
-        # report the first one in file order: top-level keys first, then the sections'
-        key, expected = _describe(errors[0])
+        # the first one in file order: top-level keys first, then the sections'
+        key, expected = _describe(exc.errors()[0])
         raise ProfileError(source, key, expected) from None
+    if values:
+        _check_values(m, source)
+    return m
 
 
 def _load_dbc(path: Path, source: str) -> cdb.Database:
@@ -383,7 +398,7 @@ def profile_from_mapping(
     """
     if not 0 < max_deflection_deg <= 90:  # also False for NaN
         raise ProfileError(source, "max_deflection_deg", f"0 < deg <= 90, got {max_deflection_deg}")
-    m = validate_mapping(mapping, source)
+    m = validate_mapping(mapping, source, values=False)
     if base_dir is None:
         dbc_path = Path(str(resources.files("hardware") / "profiles" / m.dbc))
     else:
@@ -398,14 +413,15 @@ def profile_from_mapping(
     def ssig(key: str, value: str | None) -> str | None:
         return _signal(smsg, source, "stick", key, value, dbc_name)
 
+    signal = ssig("signal", st.signal)
+    assert signal is not None
+    _check_section(st, "stick", source)
     s_sa = stick_sa if stick_sa is not None else st.source_address
     _check_address(source, "stick", smsg, s_sa)
     magnitude = st.encoding == "j1939_magnitude"
     for key in ("negative_signal", "positive_signal"):
         if magnitude and getattr(st, key) is None:
             raise ProfileError(source, f"stick.{key}", "a name (required)")
-    signal = ssig("signal", st.signal)
-    assert signal is not None
     stick = StickBinding(
         message=smsg,
         signal=signal,
@@ -428,6 +444,7 @@ def profile_from_mapping(
     _check_address(source, "button", bmsg, b_sa)
     bsignal = _signal(bmsg, source, "button", "signal", bt.signal, dbc_name)
     assert bsignal is not None
+    _check_section(bt, "button", source)
     button = ButtonBinding(
         message=bmsg,
         signal=bsignal,
