@@ -151,7 +151,7 @@ def experimenter_view(args: argparse.Namespace, lab: Any) -> Iterator[Any]:
     window = lab.screen.mode in ("window", "fullscreen")
     keys = None
     if not args.auto and (sys.stdin.isatty() or not window):
-        keys = TerminalKeys(sys.stdin).start()
+        keys = TerminalKeys(sys.stdin)  # started after the one question (ask_info)
     try:
         yield ExperimenterView(keys=keys)
     finally:
@@ -182,6 +182,9 @@ def store_info_and_notes(
         mf.write_manifest(folder, manifest)
         shown = ", ".join(f"{k}={v}" for k, v in manifest.participant_info.items()) or "none"
         view.say(f"participant information: {shown}; {len(manifest.experimenter_notes)} notes")
+    if view.keys is not None:
+        # only now: in cbreak mode the key thread would take the answer's characters
+        view.keys.start()
 
 
 def run(args: argparse.Namespace) -> int:
