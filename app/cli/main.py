@@ -27,8 +27,10 @@ SUBCOMMANDS: tuple[str, ...] = (
     "simstick",
     "snapshot",
     "analyze",
+    "identify",
     "margins",
     "timing_check",
+    "verify",
 )
 
 

@@ -59,12 +59,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli.common import open_presenter
+    from app.cli.common import check_seed, open_presenter
     from app.errors import UserError
+    from app.ids import check_participant_id
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
 
+    if args.participant:
+        check_participant_id(args.participant)
+    check_seed(args.seed)
     exp, lab = load_configs(args)
+    training = exp.forcing.training_realization
+    if args.realization == training and not args.training:
+        raise UserError(
+            f"--realization {training}: the training realization is not used for measurement "
+            "(Table 6); expected a measurement realization, or add --training"
+        )
     if args.G != 0 and args.G not in exp.G_values:
         raise UserError(
             f"--G {args.G:g}: expected 0 or one of the experiment's G values {list(exp.G_values)}"

@@ -89,15 +89,17 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
     ``--set`` of the command line still win (why: tests and pilots shorten the runs).
     """
     from app.cli.common import load_configs
-    from app.errors import UserError
+    from app.config.loader import parse_override
+    from app.errors import ConfigError, UserError
     from app.session.manifest import manifest_path, read_manifest
-    from app.session.runner import experiment_overrides, session_folder
-    from app.session.runtable import default_experiment_dir, load_experiment
+    from app.session.runner import experiment_values, session_folder
+    from app.session.runtable import DEFINITION_FILE, default_experiment_dir, load_experiment
 
     if args.participant < 1:
         raise UserError(f"--participant {args.participant}: expected a number >= 1")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
+    from app.cli.common import check_seed
+
+    check_seed(args.seed)
     directory = args.experiment
     if directory is None:
         # resuming without --experiment: the folder the session was started with
@@ -111,9 +113,21 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
             f"participants {', '.join(map(str, experiment.participants))}"
         )
     user_sets = list(args.set or [])
-    args.set = experiment_overrides(experiment.definition) + user_sets
-    exp, lab = load_configs(args)
-    args.set = user_sets
+    layer = experiment_values(experiment.definition)
+    try:
+        exp, lab = load_configs(args, experiment_layer=layer)
+    except ConfigError as exc:
+        flags = {parse_override(item)[0] for item in user_sets}
+        if (
+            exc.source == "command line"
+            and exc.key in layer
+            and f"experiment.{exc.key}" not in flags
+        ):
+            # the value came from the run-table folder, not from a flag: name its file
+            raise ConfigError(
+                str(experiment.directory / DEFINITION_FILE), exc.key, exc.expected
+            ) from None
+        raise
     return experiment, exp, lab, user_sets
 
 
@@ -204,7 +218,14 @@ def run(args: argparse.Namespace) -> int:
             )
     if args.max_runs is not None and args.max_runs < 1:
         raise UserError(f"--max-runs {args.max_runs}: expected >= 1")
-    with experimenter_view(args, lab) as view:
+    from app.session.lock import hold_session
+    from app.session.runner import session_folder
+
+    # one session per participant folder: a second one refuses, naming the holder
+    with (
+        hold_session(session_folder(args.out, args.participant)),
+        experimenter_view(args, lab) as view,
+    ):
         folder, manifest, created = open_session(
             args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
             require_existing=args.resume, echo=view.say,

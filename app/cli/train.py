@@ -96,7 +96,14 @@ def run(args: argparse.Namespace) -> int:
         runs = 5
     if (runs is not None and runs < 1) or args.max_runs < 1:
         raise UserError("--runs and --max-runs: expected >= 1")
-    with experimenter_view(args, lab) as view:
+    from app.session.lock import hold_session
+    from app.session.runner import session_folder
+
+    # one session per participant folder: a second one refuses, naming the holder
+    with (
+        hold_session(session_folder(args.out, args.participant)),
+        experimenter_view(args, lab) as view,
+    ):
         folder, manifest, created = open_session(
             args.out, experiment, args.participant, exp, seed=args.seed, overrides=user_sets,
             require_existing=args.resume, echo=view.say,
