@@ -196,7 +196,8 @@ def test_resume_after_kill_9_in_a_realtime_run(
         "--displays", "compensatory", "--auto", "--fast", "--screen", "none", *sets,
     )  # fmt: skip
     assert rc == 0 and "resuming session" in stdout and "recovered after a crash" in stdout
-    assert sorted(x.name for x in folder.iterdir()) == [
+    # the session lock (.session.lock) stays: a flock file, held by no one after the run
+    assert sorted(x.name for x in folder.iterdir() if x.name != ".session.lock") == [
         "comp_001_C1_r1.h5", "comp_002_C12S1_r1.h5", "comp_002_C12S1_r1_try2.h5", "session.json",
     ]  # fmt: skip
     assert first.read_bytes() == first_bytes  # done once, never touched again
@@ -350,7 +351,10 @@ def test_manifest_round_trip_and_atomic_write(tmp_path: Path) -> None:
     back = mf.read_manifest(folder)
     assert back.to_dict() == m.to_dict()
     assert back.runs[0].attempts[0].rmse_deg is None  # JSON has no NaN
-    assert sorted(x.name for x in folder.iterdir()) == ["session.json"]  # no temporary left
+    # the session lock (.session.lock) stays: a flock file, held by no one after the run
+    assert sorted(x.name for x in folder.iterdir() if x.name != ".session.lock") == [
+        "session.json"
+    ]  # no temporary left
     (folder / "session.json").write_text('{"format": "other"}')
     with pytest.raises(UserError, match="not a trackexp session manifest"):
         mf.read_manifest(folder)
