@@ -208,13 +208,20 @@ def test_window_centred_real_keys_and_the_squares_where_the_record_says(
     proc = start_app(xserver, *run_args(tmp_path, "compensatory", "window"))
     try:
         wid = find_window(xserver, proc)
-        # the window and its decoration, together, centred on the screen
-        client = client_rect(xserver, wid)
-        left, right, top, bottom = frame_extents(xserver, wid)
+        # the window and its decoration, together, centred on the screen (the window is
+        # mapped first and moved once its decoration is known: give the move a moment)
+        end = time.monotonic() + 20.0
+        while True:
+            client = client_rect(xserver, wid)
+            left, right, top, bottom = frame_extents(xserver, wid)
+            frame_w, frame_h = client.w + left + right, client.h + top + bottom
+            dx = (client.x - left) - (xserver.width - frame_w) // 2
+            dy = (client.y - top) - (xserver.height - frame_h) // 2
+            if (abs(dx) <= 1 and abs(dy) <= 1) or time.monotonic() > end:
+                break
+            time.sleep(0.2)
         assert (client.w, client.h) == (400, 300) and top > 0
-        frame_w, frame_h = client.w + left + right, client.h + top + bottom
-        assert abs((client.x - left) - (xserver.width - frame_w) // 2) <= 1
-        assert abs((client.y - top) - (xserver.height - frame_h) // 2) <= 1
+        assert abs(dx) <= 1 and abs(dy) <= 1, (client, (left, right, top, bottom))
         # the ready screen (once drawn): the background, the word "Ready" in the middle
         # in the text colour, no green follower
         ink = tuple(geom.text_color)
