@@ -102,6 +102,8 @@ def client_rect(xs: XServer, wid: str) -> Rect:
 def frame_extents(xs: XServer, wid: str) -> tuple[int, int, int, int]:
     """The window manager's decoration: left, right, top, bottom in px."""
     out = xs.run("xprop", "-id", wid, "_NET_FRAME_EXTENTS")
+    if "=" not in out:  # not decorated (yet)
+        return 0, 0, 0, 0
     values = out.split("=", 1)[1].split(",")
     left, right, top, bottom = (int(v) for v in values)
     return left, right, top, bottom
