@@ -50,6 +50,16 @@ def add_session_args(p: argparse.ArgumentParser) -> None:
         "(repeatable; asked once at the terminal when none is given or stored)",
     )
     p.add_argument(
+        "--monitor-window",
+        type=int,
+        nargs="?",
+        const=0,
+        default=None,
+        metavar="N",
+        help="a second window with live traces of f_t, y, e, u and the button for the "
+        "experimenter, on SDL display N (default 0); needs --screen window or fullscreen",
+    )
+    p.add_argument(
         "--note",
         action="append",
         default=[],
@@ -166,9 +176,18 @@ def experimenter_view(args: argparse.Namespace, lab: Any) -> Iterator[Any]:
     keys = None
     if not args.auto and (sys.stdin.isatty() or not window):
         keys = TerminalKeys(sys.stdin)  # started after the one question (ask_info)
+    monitor = getattr(args, "monitor_window", None)
+    if monitor is not None and not window:
+        from app.errors import UserError
+
+        raise UserError(
+            f"--monitor-window: needs --screen window or fullscreen (the screen is {lab.screen.mode})"
+        )
+    view = ExperimenterView(keys=keys, monitor_window=monitor)
     try:
-        yield ExperimenterView(keys=keys)
+        yield view
     finally:
+        view.close()
         if keys is not None:
             keys.stop()
 

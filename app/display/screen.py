@@ -34,7 +34,7 @@ import pygame
 from app.display.geometry import DisplayGeometry
 from app.errors import UserError
 
-__all__ = ["KEY_WORDS", "MODES", "Screen", "describe_monitors"]
+__all__ = ["KEY_WORDS", "MODES", "MonitorWindow", "Screen", "describe_monitors"]
 
 MODES: tuple[str, ...] = ("offscreen", "window", "fullscreen")
 
@@ -404,3 +404,57 @@ class Screen:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+class MonitorWindow:
+    """A second window for the experimenter (``--monitor-window``): pygame-ce's ``Window``.
+
+    Opened after the participant's :class:`Screen` (it needs the display module up), on
+    SDL display ``monitor``; closing it (or the session's end) leaves the participant's
+    screen alone.
+    """
+
+    def __init__(self, window: Any) -> None:
+        self._window = window
+
+    @classmethod
+    def open(
+        cls, size: tuple[int, int] = (800, 500), monitor: int = 0, title: str = "trackexp monitor"
+    ) -> MonitorWindow:
+        """Open the window.
+
+        Raises
+        ------
+        UserError
+            No display module, no such monitor, or SDL refuses the window.
+        """
+        if not pygame.display.get_init():
+            raise UserError("--monitor-window: the participant's screen must be open first")
+        n = pygame.display.get_num_displays()
+        if not 0 <= monitor < n:
+            raise UserError(f"--monitor-window {monitor}: expected 0..{n - 1} ({n} display(s))")
+        try:
+            # SDL_WINDOWPOS_CENTERED_DISPLAY(n) is 0x2FFF0000 | n (no pygame constant for it)
+            centred = 0x2FFF0000 | monitor
+            window = pygame.Window(title, size, position=(centred, centred))
+        except (pygame.error, AttributeError) as exc:
+            raise UserError(f"--monitor-window: cannot open the window: {exc}") from None
+        return cls(window)
+
+    @property
+    def surface(self) -> pygame.Surface:
+        """The surface to draw the next picture on."""
+        return self._window.get_surface()
+
+    def flip(self) -> None:
+        """Show it."""
+        self._window.flip()
+
+    def close(self) -> None:
+        """Close the window (idempotent)."""
+        if self._window is not None:
+            try:
+                self._window.destroy()
+            except pygame.error:
+                pass
+            self._window = None

@@ -111,11 +111,15 @@ class ExperimenterView:
         console: Console | None = None,
         keys: TerminalKeys | None = None,
         refresh_hz: float = 4.0,
+        monitor_window: int | None = None,
     ) -> None:
         self.console = console if console is not None else Console(highlight=False)
         self.keys = keys
         self.refresh_hz = refresh_hz
         self.progress: SessionProgress | None = None
+        #: SDL display index of the trace window (``--monitor-window``), None: no window
+        self.monitor_window = monitor_window
+        self._monitor: Any = None  # (screen it was opened under, MonitorWindow, TraceMonitor)
 
     # -- lines ------------------------------------------------------------------------
 
@@ -176,16 +180,70 @@ class ExperimenterView:
             return line
         return Group(line, _progress_line(self.progress))
 
+    def _traces(self, presenter: Any) -> tuple[Any, Any] | None:
+        """The monitor window for this presenter's screen (opened on first use)."""
+        if self.monitor_window is None or presenter is None:
+            return None
+        from app.display.monitor import TraceMonitor
+        from app.display.screen import MonitorWindow
+
+        if self._monitor is not None and self._monitor[0] is presenter.screen:
+            return self._monitor[1], self._monitor[2]
+        # a new participant screen (a new display block): the old window went with it
+        self._monitor = (presenter.screen, MonitorWindow.open(monitor=self.monitor_window),
+                         TraceMonitor())  # fmt: skip
+        return self._monitor[1], self._monitor[2]
+
+    @contextmanager
+    def _feeding(self, rec: Any, presenter: Any | None) -> Iterator[None]:
+        """Sample the loop's newest state once per participant frame into the trace window.
+
+        Drawn every third frame (20 Hz at 60 Hz): the monitor costs the participant's frame
+        loop a few milliseconds at most, never a missed flip in a row.
+        """
+        traces = self._traces(presenter)
+        if traces is None or presenter is None:
+            yield
+            return
+        window, monitor = traces
+        prev = presenter.poll_extra
+        count = [0]
+
+        def extra() -> list[str]:
+            row = rec.ring.newest()
+            if row is not None:
+                monitor.add_row(row)
+            count[0] += 1
+            if count[0] % 3 == 0:
+                monitor.draw(window.surface)
+                window.flip()
+            return list(prev()) if prev is not None else []
+
+        presenter.poll_extra = extra
+        try:
+            yield
+        finally:
+            presenter.poll_extra = prev
+
+    def close(self) -> None:
+        """Close the trace window, if one is open."""
+        if self._monitor is not None:
+            self._monitor[1].close()
+            self._monitor = None
+
     @contextmanager
     def watch(self, rec: Any, presenter: Any | None = None) -> Iterator[None]:
         """Live status while a run records (the :class:`RunOptions` ``watch`` hook)."""
-        with Live(
-            get_renderable=lambda: self._live(rec, presenter),
-            console=self.console,
-            refresh_per_second=self.refresh_hz,
-            transient=False,
-            redirect_stdout=True,
-            redirect_stderr=True,
+        with (
+            self._feeding(rec, presenter),
+            Live(
+                get_renderable=lambda: self._live(rec, presenter),
+                console=self.console,
+                refresh_per_second=self.refresh_hz,
+                transient=False,
+                redirect_stdout=True,
+                redirect_stderr=True,
+            ),
         ):
             yield
         if not self.console.is_terminal:
