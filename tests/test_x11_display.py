@@ -366,3 +366,44 @@ def test_a_killed_x_connection_leaves_a_recoverable_record_and_no_shared_memory(
     assert r.returncode == 0, r.stderr
     rec = read_record(next(tmp_path.glob("*.h5")))
     assert rec.attrs["complete"] is False and len(rec["t"]) > 100
+
+
+def test_monitor_window_shows_live_traces_next_to_the_participants_window(
+    xserver: XServer, tmp_path: Path
+) -> None:
+    args = ["session", "--participant", "3", "--out", str(tmp_path), "--screen", "window",
+            "--auto", "--monitor-window", "--max-runs", "1"]  # fmt: skip
+    for k, v in SCREEN.items():
+        args += ["--set", f"{k}={v}"]
+    for s in ("experiment.measurement_s=8", "experiment.M_s=5", "experiment.steady_state_s=4",
+              "experiment.run_in_choices_s=[5]"):  # fmt: skip
+        args += ["--set", s]
+    proc = start_app(xserver, *args)
+    try:
+        partial = wait_path(tmp_path / "P03", "*.h5.partial", proc)
+        time.sleep(3.0)  # a few seconds of traces
+        wins = xserver.run("xdotool", "search", "--onlyvisible", "--class", "^trackexp$").split()
+        assert len(wins) == 2, wins
+        rects = {w: client_rect(xserver, w) for w in wins}
+        monitor = next(r for r in rects.values() if (r.w, r.h) == (800, 500))
+        img = _crop(screenshot(xserver), monitor)
+        assert partial.exists()
+        rc, _out, err = _finish(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 0, err
+    from app.display.monitor import CHANNELS
+
+    traces = img[:, 100:]  # right of the labels
+    for ch in CHANNELS[:4]:  # f_t, y, e, u drawn as lines in their own colours
+        mask = np.all(traces == np.asarray(ch.color, np.uint8), axis=2)
+        assert mask.sum() > 50, ch.name
+        # each trace stays in its own strip of the window
+        rows = np.flatnonzero(mask.any(axis=1))
+        k = CHANNELS.index(ch)
+        assert 100 * k <= rows.min() and rows.max() < 100 * (k + 1), (
+            ch.name,
+            rows.min(),
+            rows.max(),
+        )
