@@ -41,17 +41,20 @@ def default_jobs() -> int:
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Results in the order of the input records, and the wall time."""
+    """Results in the order of the input records, the wall time, and per record the wall
+    and CPU time inside the worker."""
 
     results: list[RecordIdentification]
     seconds: float
     per_record_s: list[float]
+    per_record_cpu_s: list[float]
 
 
-def _timed(path: str, options: IdentifyOptions) -> tuple[list[RecordIdentification], float]:
+def _timed(path: str, options: IdentifyOptions) -> tuple[list[RecordIdentification], float, float]:
     t0 = time.perf_counter()
+    c0 = time.process_time()
     out = identify_record(path, options)
-    return out, time.perf_counter() - t0
+    return out, time.perf_counter() - t0, time.process_time() - c0
 
 
 def identify_many(
@@ -86,6 +89,7 @@ def identify_many(
     start = time.perf_counter()
     slots: list[list[RecordIdentification] | None] = [None] * len(paths)
     times = [0.0] * len(paths)
+    cpu = [0.0] * len(paths)
     ctx = multiprocessing.get_context("spawn")
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
@@ -104,19 +108,25 @@ def identify_many(
         ProcessPoolExecutor(max_workers=min(n_jobs, max(1, len(paths))), mp_context=ctx) as pool,
     ):
         task = bar.add_task(f"identifying ({n_jobs} processes)", total=len(paths))
-        futures: dict[Future[tuple[list[RecordIdentification], float]], int] = {
+        futures: dict[Future[tuple[list[RecordIdentification], float, float]], int] = {
             pool.submit(_timed, p, options): i for i, p in enumerate(paths)
         }
         from concurrent.futures import as_completed
 
         for fut in as_completed(futures):
             i = futures[fut]
-            res, dt = fut.result()
+            res, dt, dc = fut.result()
             slots[i] = res
             times[i] = dt
+            cpu[i] = dc
             if on_result is not None:
                 for r in res:
                     on_result(r)
             bar.advance(task)
     flat = [r for group in slots if group is not None for r in group]
-    return BatchResult(results=flat, seconds=time.perf_counter() - start, per_record_s=times)
+    return BatchResult(
+        results=flat,
+        seconds=time.perf_counter() - start,
+        per_record_s=times,
+        per_record_cpu_s=cpu,
+    )
