@@ -6,7 +6,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from app.analysis.definitions import Definitions
-from app.analysis.detection import derivative
+from app.analysis.detection import CATEGORIES, derivative
 from app.analysis.runs import (
     RunAnalysis,
     analyse_records,
@@ -41,6 +41,7 @@ from app.analysis.summary import (
 from app.analysis.sweep import SWEEP_COLUMNS, best_n, sweep_table
 from app.errors import UserError
 from app.record.hdf5 import read_record
+from app.record.lock import locked_by
 
 __all__ = ["AnalysisOutput", "analyze", "seed_inconsistencies", "write_report"]
 
@@ -75,6 +76,8 @@ class AnalysisOutput:
     counts: dict[str, int]
     analyses: list[RunAnalysis]
     seconds: float
+    #: files found in a folder that could not be analysed, with the reason
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
 
 
 def analyze(
@@ -84,6 +87,7 @@ def analyze(
     *,
     plots: bool = True,
     definitions_source: str = "",
+    strict: bool = False,
 ) -> AnalysisOutput:
     """Analyse records and write the report directory.
 
@@ -98,6 +102,10 @@ def analyze(
         Write the PNG figures.
     definitions_source : str
         Where the definitions came from, for the report.
+    strict : bool
+        A file found in a folder that cannot be analysed is an error; by default it is
+        skipped and named with its reason (``AnalysisOutput.skipped``, report.md).
+        A record named in ``paths`` is always an error when it cannot be read.
 
     Returns
     -------
@@ -113,7 +121,19 @@ def analyze(
     if not records:
         where = ", ".join(str(p) for p in paths)
         raise UserError(f"{where}: no run records (*.h5) found")
-    analyses = analyse_records(records, definitions)
+    named = {Path(p) for p in paths if Path(p).is_file()}
+    skipped: list[tuple[Path, str]] = []
+    analyses = analyse_records(records, definitions, skipped, lambda p: p not in named)
+    if skipped and strict:
+        first, why = skipped[0]
+        raise UserError(
+            f"--strict: {len(skipped)} file(s) cannot be analysed; first {first}: {why}"
+        )
+    if not analyses:
+        raise UserError(
+            f"{', '.join(str(p) for p in paths)}: no readable run records "
+            f"({len(skipped)} skipped; first {skipped[0][0]}: {skipped[0][1]})"
+        )
     rows = [an.row for an in analyses]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -136,6 +156,7 @@ def analyze(
         out / "variances.csv", ("display", "G", "runs", "var_e", "var_de"), variances
     )
     counts = exclusion_counts(rows, len(partials))
+    counts["skipped"] = len(skipped)
     figures: dict[str, Path] = {}
     if plots:
         figures = _write_figures(analyses, sweep, definitions, out)
@@ -147,6 +168,7 @@ def analyze(
         definitions_source=definitions_source,
         counts=counts,
         partials=partials,
+        skipped=skipped,
         summary=t9,
         lags=lags,
         best=best,
@@ -154,7 +176,12 @@ def analyze(
         variances=variances,
         figures=figures,
     )
-    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start)
+    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start, skipped)
+
+
+def _busy_note(partial: Path) -> str:
+    pid = locked_by(partial)
+    return "" if pid is None else f" (recording in progress by pid {pid})"
 
 
 def _example_run(analyses: Sequence[RunAnalysis]) -> RunAnalysis | None:
@@ -204,6 +231,19 @@ def _write_figures(
     return figs
 
 
+def _combined_text(rule: str) -> str:
+    """How the combined model was formed, for the method paragraph."""
+    if rule == "either":
+        return (
+            "and the combined model is correct when either of them is (both wrong: their "
+            "shared false category, or FN/P when one says FP and the other FN; trigger: the "
+            "earliest among the correct models)."
+        )
+    if rule == "later":
+        return "and the combined model triggers once both have crossed, at the later crossing."
+    return "and the combined model triggers at the earlier of the two crossings."
+
+
 def _f(value: Any, digits: int = 2) -> str:
     if value is None:
         return ""
@@ -238,14 +278,20 @@ def seed_inconsistencies() -> list[str]:
     diffs = ", ".join(f"{lag[g] - trig[g]:.2f}" for g in (0.5, 2.94, 5.88, 100.0))
     t5 = [35.0 - math.log(19.0) / g for g in (0.5, 100.0)]
     return [
-        "**Combined model vs. Table 9 (DYN1).** With the combined model triggering at the earlier "
-        "of the two crossings (Section II.D / SPEC), every DYN1 false positive of e or de/dt is a "
-        "false positive of the combined model, so its DYN1 accuracy cannot exceed the lower of "
-        f"the two. Table 9 gives C1: e {t9['C1'][1]:.2f} %, de/dt {t9['C1'][2]:.2f} %, combined "
-        f"{t9['C1'][3]:.2f} % (P1: {t9['P1'][1]:.2f}, {t9['P1'][2]:.2f}, {t9['P1'][3]:.2f} %). "
-        "The seed's combined rule must have been different (for example: trigger only once both "
-        "signals crossed); `combined_rule: later` selects that reading, the default stays the "
-        "SPEC's `earlier`.",
+        "**The combined model (Table 9, Appendix F).** In every row of Table 9 the combined "
+        "accuracy is at least that of e and of de/dt (C1: e "
+        f"{t9['C1'][1]:.2f} %, de/dt {t9['C1'][2]:.2f} %, combined {t9['C1'][3]:.2f} %; P12F1: "
+        f"{t9['P12F1'][1]:.2f} / {t9['P12F1'][2]:.2f} / {t9['P12F1'][3]:.2f} %), and Appendix "
+        "F's legend `FN/P` (the two models put a run in two different false categories) only "
+        "makes sense if categories, not trigger times, are combined. A trigger-time rule cannot "
+        "produce that: with `earlier` every DYN1 false positive of either model is one of the "
+        "combined model (C1 could not exceed 77.08 %), with `later` a late de/dt crossing turns "
+        "a TP of e into an FN. The rule that fits every row and the Section IV.C counts "
+        "(194 TP / 231 TN compensatory, 151 / 236 pursuit) is the default `combined_rule: "
+        "either`: a run is correct when at least one of the two models is correct; when both "
+        "are wrong it keeps their shared false category, or `FN/P`. Its trigger time is the "
+        "earliest among the correct models. `earlier` and `later` remain selectable for "
+        "comparison.",
         "**DYN12 average of the combined model.** Section IV.C says 88.33 % (compensatory) and "
         f"81.04 % (pursuit); the DYN12 rows of Table 9 average {_mean(comp12):.2f} % and "
         f"{_mean(purs12):.2f} %. The Conclusion's 88.54 % / 80.62 % equal the mean of the DYN1 "
@@ -291,6 +337,7 @@ def write_report(
     rmse: Sequence[dict[str, Any]],
     variances: Sequence[dict[str, Any]],
     figures: dict[str, Path],
+    skipped: Sequence[tuple[Path, str]] = (),
 ) -> Path:
     """Write report.md from the computed tables."""
     from app import __version__
@@ -308,7 +355,7 @@ def write_report(
         f"Per run, sigma of e and de/dt over {d.steady_start_s:g} <= t < {d.steady_end_s:g} s; "
         f"the e model triggers at the first |e| > {d.n_sigma_e:g} sigma_e, the de/dt model at "
         f"the first |de/dt| > {d.n_sigma_de:g} sigma_de (strictly greater, scanning from "
-        f"t = {d.scan_start_s:g} s), the combined model at the {d.combined_rule} of the two. "
+        f"t = {d.scan_start_s:g} s), {_combined_text(d.combined_rule)} "
         f"The ROI runs from {100 * d.roi_start_fraction:g} % of the transition "
         f"({'M' if d.roi_start_fraction == 0.5 else 'before/after M'}) to the button press"
         f"{', with the Table 8 corrections' if d.table8_corrections else ', without Table 8 corrections'}. "
@@ -354,14 +401,19 @@ def write_report(
     if partials:
         add("Partial files (recover them with `trackexp recover` to include them):\n")
         add(
-            "\n".join(f"- `{p}`" for p in partials[:20]) + ("\n- ..." if len(partials) > 20 else "")
+            "\n".join(f"- `{p}`{_busy_note(p)}" for p in partials[:20])
+            + ("\n- ..." if len(partials) > 20 else "")
         )
         add("")
+    if skipped:
+        add(f"Skipped files ({len(skipped)}; not analysed, with the reason):\n")
+        add("\n".join(f"- `{p}`: {why}" for p, why in skipped) + "\n")
 
     add("## Accuracy (the seed's Table 9 form)\n")
     add(
         "Accuracy = (TP + TN) / runs, in %, pooled over participants; counts are "
-        "TP/TN/FP/FN. Seed: the value of Table 9 for the case.\n"
+        "TP/TN/FP/FN (combined: also FN/P, one model FP and the other FN). Seed: the value of "
+        "Table 9 for the case.\n"
     )
     header = [
         "display",
@@ -374,16 +426,17 @@ def write_report(
         "de/dt",
         "TP/TN/FP/FN",
         "combined",
-        "TP/TN/FP/FN",
+        "TP/TN/FP/FN/FN-P",
         "seed (subj / e / de / comb)",
     ]
     body = []
     for r in summary:
 
         def cnt(a: str, r: dict[str, Any] = r) -> str:
-            return "/".join(str(r[f"{a}_{k}"]) for k in ("TP", "TN", "FP", "FN"))
+            keys = ("TP", "TN", "FP", "FN", "FN/P") if a == "combined" else CATEGORIES
+            return "/".join(str(r[f"{a}_{k}"]) for k in keys)
 
-        seed = SEED_TABLE9.get(r["case"])
+        seed9 = SEED_TABLE9.get(r["case"])
         body.append(
             [
                 r["display"],
@@ -397,7 +450,7 @@ def write_report(
                 cnt("de"),
                 _f(r["combined_accuracy_pct"]),
                 cnt("combined"),
-                " / ".join(f"{v:.2f}" for v in seed) if seed else "",
+                " / ".join(f"{v:.2f}" for v in seed9) if seed9 else "",
             ]
         )
     add(_table(header, body) + "\n")
@@ -410,23 +463,25 @@ def write_report(
         comp.append([f"combined accuracy {case} [%]", _f(ours), f"{SEED_TABLE9[case][3]:.2f}"])
     lag_by = {(r["display"], r["G"], r["quantity"]): r for r in lags}
     for display in ("compensatory", "pursuit"):
-        for G, seed in SEED_DETECTION_LAG_MEAN[display].items():
+        for G, theirs in SEED_DETECTION_LAG_MEAN[display].items():
             ours = lag_by.get((display, G, "detection_lag_s"), {}).get("mean", math.nan)
-            comp.append([f"mean detection lag, {display}, G = {G:g} [s]", _f(ours), f"{seed:.2f}"])
+            comp.append(
+                [f"mean detection lag, {display}, G = {G:g} [s]", _f(ours), f"{theirs:.2f}"]
+            )
     for display in ("compensatory", "pursuit"):
-        for G, seed in SEED_MODEL_TRIGGER_LAG_MEAN[display].items():
+        for G, theirs in SEED_MODEL_TRIGGER_LAG_MEAN[display].items():
             ours = lag_by.get((display, G, "combined_trigger_lag_s"), {}).get("mean", math.nan)
             comp.append(
                 [
                     f"mean combined-model trigger lag, {display}, G = {G:g} [s]",
                     _f(ours),
-                    f"{seed:.2f}",
+                    f"{theirs:.2f}",
                 ]
             )
     rm = {(r["display"], r["participant"]): r for r in rmse}
-    for display, seed in SEED_RMSE_MEAN.items():
+    for display, theirs in SEED_RMSE_MEAN.items():
         ours = rm.get((display, "mean"), {}).get("rmse_mean_deg", math.nan)
-        comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{seed:.2f}"])
+        comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{theirs:.2f}"])
     va = {(r["display"], r["G"]): r for r in variances}
     for display, (se, sde) in SEED_STEADY_VAR_MEAN.items():
         v = va.get((display, "steady"), {})

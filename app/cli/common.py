@@ -3,16 +3,32 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from app.config import ExperimentConfig, LabConfig, load_config
 from app.config.loader import parse_override
-from app.errors import ConfigError
+from app.errors import ConfigError, UserError
 
 SCREENS = ("offscreen", "none", "window", "fullscreen")
+#: seeds are stored as 64-bit integers in records and manifests
+SEED_MAX = 2**63 - 1
+
+
+def check_seed(seed: int | None, flag: str = "--seed") -> None:
+    """Refuse a seed that a record's 64-bit attribute cannot hold."""
+    if seed is not None and not 0 <= seed <= SEED_MAX:
+        raise UserError(f"{flag} {seed}: expected an integer from 0 to 2**63 - 1")
+
+
+def check_finite(value: float | None, flag: str, low: float, high: float, unit: str = "") -> None:
+    """Refuse a flag's number that is NaN, infinite or outside ``[low, high]``."""
+    if value is None:
+        return
+    if not low <= value <= high:  # also False for NaN
+        raise UserError(f"{flag} {value:g}: expected a number from {low:g} to {high:g}{unit}")
 
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
@@ -92,9 +108,15 @@ def add_screen_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def load_configs(args: argparse.Namespace) -> tuple[ExperimentConfig, LabConfig]:
-    """Experiment and lab configuration from files plus flags (flags win)."""
-    exp_over: dict[str, Any] = {}
+def load_configs(
+    args: argparse.Namespace, experiment_layer: Mapping[str, Any] | None = None
+) -> tuple[ExperimentConfig, LabConfig]:
+    """Experiment and lab configuration from files plus flags (flags win).
+
+    ``experiment_layer`` (dotted keys to values, e.g. what a run-table folder defines) lies
+    over ``--config`` and under ``--set``.
+    """
+    exp_over: dict[str, Any] = dict(experiment_layer or {})
     lab_over: dict[str, Any] = {}
     for item in getattr(args, "set", []) or []:
         key, value = parse_override(item)

@@ -30,6 +30,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "identify",
     "margins",
     "timing_check",
+    "verify",
 )
 
 
