@@ -45,7 +45,19 @@ PARAM_NAMES: tuple[str, ...] = ("K_p", "tau_L", "tau_e", "w_nm", "zeta_nm")
 
 @dataclass(frozen=True)
 class Start:
-    """One set of initial guesses. ``K_p = None``: taken from the data (see `fit_pilot`)."""
+    """One set of initial guesses.
+
+    Attributes
+    ----------
+    K_p : float or None
+        None: taken from the data (``kp_guess`` of `fit_pilot`).
+    tau_L, tau_e, w_nm, zeta_nm : float
+    name : str
+    var : bool
+        The VAR pilot of Table 1 for the record's CE instead (``K_p`` solved for the VAR
+        crossover, ``tau_L = 1 / w_b``; ``tau_e``, ``w_nm``, ``zeta_nm`` from this start);
+        resolved by `app.identify.record`, which knows the CE.
+    """
 
     K_p: float | None
     tau_L: float
@@ -53,6 +65,7 @@ class Start:
     w_nm: float
     zeta_nm: float
     name: str = ""
+    var: bool = False
 
 
 @dataclass(frozen=True)

@@ -220,7 +220,7 @@ def markdown_section(result: IdentificationOutput, level: int = 2, link_prefix: 
         f"{h} Records\n",
         f"{result.identified} record-windows identified, {result.failed} not "
         f"(identification.csv, `status` and `message`), in {result.seconds:.1f} s. Means below "
-        "use identified measurement runs only (not training, not invalid).\n",
+        "use identified measurement runs only (not training, not invalid, not incomplete).\n",
     ]
     failed = [r for r in result.rows if r["status"] != "ok"]
     if failed:

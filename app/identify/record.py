@@ -13,7 +13,7 @@ import yaml
 
 from app.dynamics.forcing import BASE_PERIOD_S, N_T
 from app.errors import UserError
-from app.identify.fit import PARAM_NAMES, FitOptions, Start, fit_pilot, pilot_output
+from app.identify.fit import FitOptions, Start, fit_pilot
 from app.identify.fourier import crossover_from_points, describing_functions, whole_periods
 from app.pilot.model import VAR_DYN1, PilotParams, crossover_and_margin, var_pilot
 from app.record.hdf5 import read_record
@@ -78,7 +78,7 @@ _PARAM_COLUMNS = ("K_p", "tau_L_s", "tau_e_s", "w_nm_rad_s", "zeta_nm")
 #: tau_e = 0.183 s, w_nm = 15 rad/s, zeta_nm = 0.7), (2) generic human-operator values with
 #: K_p from the describing function at the lowest forcing frequencies.
 DEFAULT_STARTS: tuple[Start, ...] = (
-    Start(K_p=None, tau_L=math.nan, tau_e=VAR_DYN1[1], w_nm=15.0, zeta_nm=0.7, name="VAR"),
+    Start(K_p=None, tau_L=0.05, tau_e=VAR_DYN1[1], w_nm=15.0, zeta_nm=0.7, name="VAR", var=True),
     Start(K_p=None, tau_L=0.1, tau_e=0.25, w_nm=10.0, zeta_nm=0.5, name="generic"),
 )
 
@@ -288,13 +288,10 @@ def _identify_window(
     kp_guess = float(np.median(hp_low)) if np.all(np.isfinite(hp_low)) else 1.0
     starts = []
     for s in options.fit.starts:
-        if math.isnan(s.tau_L):
+        if s.var and wb > 0.0 and Kc > 0.0:
             # the VAR start: K_p solved for the record's CE, tau_L = 1 / w_b
-            if wb > 0.0 and Kc > 0.0:
-                var = var_pilot(Kc, wb, VAR_DYN1[0], s.tau_e, w_nm=s.w_nm, z_nm=s.zeta_nm)
-                s = Start(var.Kp, var.tau_L, var.tau_e, var.w_nm, var.z_nm, s.name)
-            else:
-                s = Start(None, 0.1, s.tau_e, s.w_nm, s.zeta_nm, s.name)
+            v = var_pilot(Kc, wb, VAR_DYN1[0], s.tau_e, w_nm=s.w_nm, z_nm=s.zeta_nm)
+            s = Start(v.Kp, v.tau_L, v.tau_e, v.w_nm, v.z_nm, s.name)
         starts.append(s)
     fit_opts = FitOptions(
         lower=options.fit.lower,
@@ -321,8 +318,7 @@ def _identify_window(
         row["status"] = "not converged"
         row["message"] = f"{path}: window {window.label} s: fit did not converge: {res.message}"
         return out
-    for name, col, val, se in zip(PARAM_NAMES, _PARAM_COLUMNS, res.params, res.se, strict=True):
-        del name
+    for col, val, se in zip(_PARAM_COLUMNS, res.params, res.se, strict=True):
         row[col] = float(val)
         row[f"{col}_se"] = float(se)
     row["vaf_pct"] = res.vaf_pct
@@ -334,8 +330,3 @@ def _identify_window(
         row.update(wc_rad_s=wc, phim_deg=pm)
     row["status"] = "ok"
     return out
-
-
-def model_output(e: np.ndarray, dt: float, row: dict[str, Any]) -> np.ndarray:
-    """The fitted model's output for ``e`` (for plots of u and u_hat)."""
-    return pilot_output(e, dt, [float(row[c]) for c in _PARAM_COLUMNS])

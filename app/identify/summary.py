@@ -45,8 +45,14 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
 
 
 def included(row: dict[str, Any]) -> bool:
-    """Rows that enter the means: identified measurement runs (not training, not invalid)."""
-    return row.get("status") == "ok" and not row.get("training") and bool(row.get("valid"))
+    """Rows that enter the means: identified measurement runs (not training, not invalid,
+    not incomplete -- the runs the detection analysis includes)."""
+    return (
+        row.get("status") == "ok"
+        and not row.get("training")
+        and bool(row.get("valid"))
+        and bool(row.get("complete"))
+    )
 
 
 def _stats(values: Sequence[float]) -> tuple[float, float]:
