@@ -14,6 +14,7 @@ from app.identify.fit import FitOptions, Start, fit_pilot, pilot_output, vaf_pct
 from app.identify.fourier import (
     crossover_from_points,
     fourier_coefficients,
+    model_crossover,
     unwrapped_phase_deg,
     whole_periods,
 )
@@ -66,6 +67,26 @@ def test_crossover_from_points_of_the_pilot_model_near_python_margins():
     wc, pm_true = crossover_and_margin(p, 15.0, 20.0)
     assert w_est == pytest.approx(wc, rel=0.01)
     assert pm == pytest.approx(pm_true, abs=1.0)
+
+
+@pytest.mark.parametrize("params", [(2.96, 0.20, 0.24, 12.37, 0.36), (4.2, 0.05, 0.183, 15.0, 0.7)])
+def test_model_crossover_equals_the_pilot_modules_for_one_crossing(params):
+    wc, pm = model_crossover(*params, 15.0, 20.0)
+    ref = crossover_and_margin(PilotParams(*params), 15.0, 20.0)
+    assert wc == pytest.approx(ref[0], rel=1e-9)
+    assert pm == pytest.approx(ref[1], abs=1e-6)
+
+
+def test_model_crossover_is_the_first_when_the_nms_peak_crosses_again():
+    # light damping: |H_OL| rises above 1 again near w_nm; the first crossing is the one
+    p = (3.5, 0.2, 0.24, 12.0, 0.1)
+    w = np.logspace(-1, 2, 4000)
+    mag = np.abs(open_loop_response(w, PilotParams(*p), 15.0, 20.0))
+    crossings = w[1:][(mag[:-1] >= 1) & (mag[1:] < 1)]
+    assert crossings.size >= 2
+    wc, _ = model_crossover(*p, 15.0, 20.0)
+    assert wc == pytest.approx(crossings[0], rel=2e-3)
+    assert crossover_and_margin(PilotParams(*p), 15.0, 20.0)[0] > 2 * wc
 
 
 def test_no_crossing_gives_nan():

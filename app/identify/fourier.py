@@ -169,3 +169,52 @@ def crossover_from_points(omega: np.ndarray, Hol: np.ndarray) -> tuple[float, fl
             phase = ph[k] + frac * (ph[k + 1] - ph[k])
             return float(math.exp(lwc)), float(180.0 + phase)
     return math.nan, math.nan
+
+
+def model_crossover(
+    Kp: float,
+    tau_L: float,
+    tau_e: float,
+    w_nm: float,
+    zeta_nm: float,
+    Kc: float,
+    wb: float,
+    w_min: float = 1e-2,
+    w_max: float = 1e3,
+) -> tuple[float, float]:
+    """First (lowest) gain crossover of Eq. 3 times ``K_c / (s (s + w_b))`` and its margin.
+
+    Why the first and not the smallest margin (`app.pilot.model.open_loop_margins`, MATLAB's
+    ``margin``): a lightly damped neuromuscular peak (the seed's zeta_nm 0.28-0.36) can lift
+    ``|H_OL|`` back above 1 near w_nm; the manual-control crossover, and the non-parametric
+    one above, is where the loop gain first falls through 1. The phase is summed from the
+    factors, so it is unwrapped exactly.
+
+    Returns
+    -------
+    w_c : float
+        [rad/s], nan if ``|H_OL|`` does not cross 1 in ``[w_min, w_max]``.
+    phi_m_deg : float
+    """
+    from scipy.optimize import brentq
+
+    def logmag(w: float) -> float:
+        s = 1j * w
+        h = Kp * (tau_L * s + 1.0) * w_nm**2 / (s * s + 2 * zeta_nm * w_nm * s + w_nm**2)
+        return math.log(abs(h * Kc / (s * (s + wb))))
+
+    grid = np.logspace(math.log10(w_min), math.log10(w_max), 1200)
+    lm = np.array([logmag(float(w)) for w in grid])
+    idx = np.nonzero((lm[:-1] >= 0.0) & (lm[1:] < 0.0))[0]
+    if idx.size == 0:
+        return math.nan, math.nan
+    k = int(idx[0])
+    wc = float(brentq(logmag, grid[k], grid[k + 1], xtol=1e-12, rtol=1e-12))
+    phase = (
+        math.atan(tau_L * wc)
+        - wc * tau_e
+        - math.atan2(2 * zeta_nm * w_nm * wc, w_nm**2 - wc**2)
+        - math.pi / 2
+        - math.atan2(wc, wb)
+    )
+    return wc, 180.0 + math.degrees(phase)

@@ -14,8 +14,13 @@ import yaml
 from app.dynamics.forcing import BASE_PERIOD_S, N_T
 from app.errors import UserError
 from app.identify.fit import FitOptions, Start, fit_pilot
-from app.identify.fourier import crossover_from_points, describing_functions, whole_periods
-from app.pilot.model import VAR_DYN1, PilotParams, crossover_and_margin, var_pilot
+from app.identify.fourier import (
+    crossover_from_points,
+    describing_functions,
+    model_crossover,
+    whole_periods,
+)
+from app.pilot.model import VAR_DYN1, var_pilot
 from app.record.hdf5 import read_record
 
 __all__ = [
@@ -129,14 +134,11 @@ class IdentifyOptions:
         Bounds, iterations, tolerance and starts of the output-error fit.
     warmup_s : float
         History before the window that drives the model into its state at the window start.
-    delay : str
-        Delay of the model's margins (``"exact"``; ``"pade2"`` as the seed's simulations).
     """
 
     windows: tuple[Window, ...] = (Window(0.0, 30.0),)
     fit: FitOptions = field(default_factory=lambda: FitOptions(starts=DEFAULT_STARTS))
     warmup_s: float = 3.0
-    delay: str = "exact"
 
 
 @dataclass(frozen=True)
@@ -324,9 +326,7 @@ def _identify_window(
     row["vaf_pct"] = res.vaf_pct
     Kp, tau_L, tau_e, w_nm, zeta = (float(v) for v in res.params)
     if Kc > 0.0 and wb >= 0.0:
-        wc, pm = crossover_and_margin(
-            PilotParams(Kp, tau_L, tau_e, w_nm, zeta), Kc, wb, options.delay
-        )
+        wc, pm = model_crossover(Kp, tau_L, tau_e, w_nm, zeta, Kc, wb)
         row.update(wc_rad_s=wc, phim_deg=pm)
     row["status"] = "ok"
     return out
