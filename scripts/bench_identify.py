@@ -34,11 +34,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from identify_sim import simulate_closed_loop, write_sim_record  # noqa: E402
+import importlib  # noqa: E402
 
 from app.identify.batch import default_jobs, identify_many  # noqa: E402
 from app.identify.record import IdentifyOptions  # noqa: E402
 from app.record.hdf5 import read_record  # noqa: E402
+
+# the known-answer tests' closed-loop simulator (tests/identify_sim.py), independent of app.identify
+_sim = importlib.import_module("identify_sim")
+simulate_closed_loop = _sim.simulate_closed_loop
+write_sim_record = _sim.write_sim_record
 
 PARAMS = ((2.96, 0.20, 0.24, 12.37, 0.36), (3.31, 0.15, 0.23, 12.24, 0.28))
 
