@@ -1,0 +1,169 @@
+"""One chunk of the study: simulate its cases and reduce each to a few numbers.
+
+The reductions make every later threshold sweep cheap: with the signal ``s`` (``e`` or
+``de/dt``) normalised by its steady-state sigma, the first crossing of ``|s| > n`` happens
+before the ROI exactly when ``pre_max > n``, inside it when ``pre_max <= n < roi_max``, and
+the whole-scan maximum ``all_max`` decides runs without a ROI; so three maxima per signal give
+the category for every ``n``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.simulate.kernel import simulate_batch
+from app.simulate.loop import fcase, loop_coefficients, remnant_gains
+from app.simulate.study import Study, case_table
+
+__all__ = ["FDOMAIN_COLUMNS", "fdomain_case", "noise_for_cases", "run_chunk"]
+
+#: Seed thresholds whose first-crossing time is kept per case (Section II.D.3).
+SEED_THRESHOLDS: dict[str, float] = {"e": 3.3, "de": 3.7}
+
+FDOMAIN_COLUMNS: tuple[str, ...] = (
+    "fcase_id",
+    "G_ce",
+    "G_pilot",
+    "kp_mult",
+    "dM",
+    "M_pilot",
+    "roi_start",
+    "roi_end",
+    "has_roi",
+    "phi_m_dyn1",
+    "phi_m_min",
+    "t_phi_m_min",
+)
+
+
+def fdomain_case(study: Study, fcase_id: int) -> dict[str, float]:
+    """Frozen-time phase margin along the run of one frequency-domain case and its ROI.
+
+    The margin is evaluated at every tick from the start of the scan to ``M_pilot`` (the ROI
+    cannot start later); the ROI starts at the first tick with ``phi_m <= roi_limit_deg``.
+    """
+    fc = fcase(study, fcase_id)
+    M_pilot = study.M_ce + fc.dM
+    k0 = int(round(study.scan_start / study.dt))
+    k1 = int(round(M_pilot / study.dt))
+    t = study.t[k0 : k1 + 1]
+    from app.simulate.loop import fdomain_margins
+
+    _, pm = fdomain_margins(study, fc, t)
+    low = np.flatnonzero(pm <= study.roi_limit_deg)
+    has = bool(low.size)
+    i_min = int(np.nanargmin(pm))
+    return {
+        "fcase_id": float(fcase_id),
+        "G_ce": fc.G_ce,
+        "G_pilot": fc.G_pilot,
+        "kp_mult": fc.kp_mult,
+        "dM": fc.dM,
+        "M_pilot": M_pilot,
+        "roi_start": float(t[low[0]]) if has else math.nan,
+        "roi_end": M_pilot,
+        "has_roi": float(has),
+        "phi_m_dyn1": float(pm[0]),
+        "phi_m_min": float(pm[i_min]),
+        "t_phi_m_min": float(t[i_min]),
+    }
+
+
+def noise_for_cases(study: Study, seed: int, case_ids: np.ndarray) -> np.ndarray:
+    """Unit-normal noise ``(T, N)``; case ``i`` draws from ``default_rng([seed, i])``.
+
+    A case's noise depends only on the seed and its id, never on the chunk it is in.
+    """
+    T = study.n_steps
+    out = np.empty((T, len(case_ids)))
+    for j, cid in enumerate(np.asarray(case_ids, dtype=np.int64)):
+        out[:, j] = np.random.default_rng([int(seed), int(cid)]).standard_normal(T)
+    return out
+
+
+def _first_cross_time(z: np.ndarray, n: float, k0: int, dt: float) -> np.ndarray:
+    hit = z[k0:] > n
+    any_hit = hit.any(axis=0)
+    first = np.argmax(hit, axis=0)
+    return np.where(any_hit, (first + k0) * dt, np.nan)
+
+
+def _seg_max(z: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Column maxima of ``z[a:b]``; 0 for an empty segment (no crossing possible)."""
+    if b <= a:
+        return np.zeros(z.shape[1])
+    return z[a:b].max(axis=0)
+
+
+def run_chunk(
+    study: Study, seed: int, case_ids: np.ndarray, roi_start: float
+) -> dict[str, np.ndarray]:
+    """Simulate ``case_ids`` (all of one frequency-domain case) and reduce them.
+
+    Parameters
+    ----------
+    study : Study
+    seed : int
+        Study seed.
+    case_ids : ndarray of int
+        Cases of one frequency-domain case.
+    roi_start : float
+        ROI start [s] of that case from the frequency domain; nan when it has none.
+
+    Returns
+    -------
+    dict of ndarray
+        Case parameters and reductions, one entry per case (module docstring).
+    """
+    ids = np.asarray(case_ids, dtype=np.int64)
+    cases = case_table(study, ids)
+    fc_ids = np.unique(cases["fcase_id"])
+    if fc_ids.size != 1:
+        raise ValueError("a chunk must hold cases of one frequency-domain case")
+    fc = fcase(study, int(fc_ids[0]))
+    coef = loop_coefficients(study, fc)
+    t = study.t
+    reals = cases["realization"]
+    forcing_r = {r: study.forcing(int(r)).values(t) for r in np.unique(reals)}
+    F = np.stack([forcing_r[r] for r in reals], axis=1)
+    P = cases["P_n"]
+    kn = np.array([remnant_gains(study, fc.kp_mult, float(p)) for p in P])
+    q = np.sqrt(P / (1.0 - P))
+    W = noise_for_cases(study, seed, ids) * (q / math.sqrt(study.dt))
+    E = simulate_batch(coef, F, W)
+    del F, W
+    dt = study.dt
+    dE = np.empty_like(E)
+    dE[0] = 0.0
+    np.subtract(E[1:], E[:-1], out=dE[1:])
+    dE[1:] /= dt
+    ks0 = int(round(study.sigma_window[0] / dt))
+    ks1 = int(round(study.sigma_window[1] / dt))
+    k0 = int(round(study.scan_start / dt))
+    M_pilot = study.M_ce + fc.dM
+    kend = int(round(M_pilot / dt))
+    has_roi = math.isfinite(roi_start)
+    kr = int(round(roi_start / dt)) if has_roi else kend + 1
+    out: dict[str, np.ndarray] = dict(cases)
+    out["noise_seed"] = np.full(ids.size, int(seed), dtype=np.int64)
+    out["Kn1"] = kn[:, 0]
+    out["Kn2"] = kn[:, 1]
+    out["roi_start"] = np.full(ids.size, roi_start)
+    out["roi_end"] = np.full(ids.size, M_pilot)
+    out["has_roi"] = np.full(ids.size, has_roi)
+    for name, X in (("e", E), ("de", dE)):
+        sigma = X[ks0:ks1].std(axis=0, ddof=1)
+        Z = np.abs(X) / sigma
+        out[f"sigma_{name}"] = sigma
+        out[f"{name}_pre_max"] = _seg_max(Z, k0, kr)
+        out[f"{name}_roi_max"] = _seg_max(Z, kr, kend + 1) if has_roi else np.zeros(ids.size)
+        out[f"{name}_all_max"] = _seg_max(Z, k0, Z.shape[0])
+        out[f"{name}_t_cross_seed"] = _first_cross_time(Z, SEED_THRESHOLDS[name], k0, dt)
+        out[f"{name}_rms_roi"] = (
+            np.sqrt(np.mean(X[kr : kend + 1] ** 2, axis=0))
+            if has_roi
+            else np.full(ids.size, np.nan)
+        )
+    return out

@@ -1,0 +1,136 @@
+"""Vectorised closed-loop kernel: many cases of one frequency-domain case in lock-step.
+
+The compensatory loop of the seed's Fig. 1 at the study step ``dt``, every block by its exact
+zero-order-hold discretisation with the parameters of the current tick:
+
+- pilot: ``x_p[k+1] = Ad_p[k] x_p[k] + Bd_p[k] e_in[k]``, ``u[k] = C_p[k] x_p[k] + n[k]``
+  (``e_in = e`` for the Pade pilot, whose delay lives in its states; ``e`` delayed by
+  ``d[k]`` samples with linear interpolation for the exact delay);
+- remnant: unit-intensity white noise held over the step through ``1 / (tau_n s + 1)^2``,
+  times ``K_n[k]`` (``n = K_n r_2``);
+- controlled element: ``app.dynamics.controlled_element.zoh_matrices`` per tick,
+  ``y[k] = y_gain[k] x_2[k]`` (``y_gain = K_c`` when the gain is on the output, Eq. A.3).
+
+The tick coefficients are shared by every case of a batch (they depend only on the
+frequency-domain case); cases differ only in their forcing function and noise, so a tick is a
+fixed, short sequence of elementwise numpy operations on arrays over cases. Elementwise
+operations (no BLAS) make every case's result independent of the batch it is computed in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LoopCoefficients", "simulate_batch"]
+
+
+@dataclass(frozen=True)
+class LoopCoefficients:
+    """Per-tick coefficients of the discretised loop, shared by a batch of cases.
+
+    Attributes
+    ----------
+    pilot_Ad : ndarray, shape (T, n, n)
+    pilot_Bd : ndarray, shape (T, n)
+    pilot_C : ndarray, shape (T, n)
+        Pilot state-space per tick (output matrix already includes ``K_p x``).
+    delay_steps : ndarray, shape (T,), or None
+        Input delay of the pilot in samples (exact-delay pilot); None for the Pade pilot.
+    ce_Ad : ndarray, shape (T, 2, 2)
+    ce_Bd : ndarray, shape (T, 2)
+        CE ZOH matrices per tick (state ``(y', y)`` up to ``y_gain``).
+    y_gain : ndarray, shape (T,)
+        Output gain of the CE per tick.
+    rem_Ad : ndarray, shape (2, 2)
+    rem_Bd : ndarray, shape (2,)
+        Remnant filter ZOH matrices (time-invariant).
+    Kn : ndarray, shape (T,)
+        Remnant gain per tick for unit per-case scale.
+    """
+
+    pilot_Ad: np.ndarray
+    pilot_Bd: np.ndarray
+    pilot_C: np.ndarray
+    delay_steps: np.ndarray | None
+    ce_Ad: np.ndarray
+    ce_Bd: np.ndarray
+    y_gain: np.ndarray
+    rem_Ad: np.ndarray
+    rem_Bd: np.ndarray
+    Kn: np.ndarray
+
+    @property
+    def n_steps(self) -> int:
+        """Number of ticks T."""
+        return int(self.y_gain.shape[0])
+
+
+def simulate_batch(coef: LoopCoefficients, forcing: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """Run a batch of cases through the loop and return their tracking error.
+
+    Parameters
+    ----------
+    coef : LoopCoefficients
+    forcing : ndarray, shape (T, N)
+        Forcing function per tick and case [deg].
+    noise : ndarray, shape (T, N)
+        Remnant input per tick and case: white noise already scaled to unit intensity
+        (``/ sqrt(dt)``) and by the case's remnant scale.
+
+    Returns
+    -------
+    ndarray, shape (T, N)
+        Error ``e = f_t - y`` at every tick [deg]. All states start at rest.
+    """
+    T = coef.n_steps
+    if forcing.shape != noise.shape or forcing.shape[0] != T:
+        raise ValueError("forcing and noise must both have shape (T, N)")
+    N = forcing.shape[1]
+    n = coef.pilot_Ad.shape[1]
+    Ad = coef.pilot_Ad.tolist()
+    Bd = coef.pilot_Bd.tolist()
+    Cp = coef.pilot_C.tolist()
+    ceA = coef.ce_Ad.tolist()
+    ceB = coef.ce_Bd.tolist()
+    yg = coef.y_gain.tolist()
+    Kn = coef.Kn.tolist()
+    (ra11, ra12), (ra21, ra22) = coef.rem_Ad.tolist()
+    rb1, rb2 = coef.rem_Bd.tolist()
+    delay = None if coef.delay_steps is None else coef.delay_steps.tolist()
+
+    E = np.empty((T, N))
+    p = [np.zeros(N) for _ in range(n)]
+    x1 = np.zeros(N)
+    x2 = np.zeros(N)
+    r1 = np.zeros(N)
+    r2 = np.zeros(N)
+    zero = np.zeros(N)
+    rng = range(n)
+    for k in range(T):
+        e = forcing[k] - yg[k] * x2
+        E[k] = e
+        if delay is None:
+            ein = e
+        else:
+            d = delay[k]
+            kd = int(d)
+            fr = d - kd
+            i0 = k - kd
+            e0 = E[i0] if i0 >= 0 else zero
+            e1 = E[i0 - 1] if i0 - 1 >= 0 else zero
+            ein = e0 + fr * (e1 - e0)
+        c = Cp[k]
+        u = Kn[k] * r2
+        for j in rng:
+            u = u + c[j] * p[j]
+        A = Ad[k]
+        b = Bd[k]
+        p = [sum((A[i][j] * p[j] for j in rng), b[i] * ein) for i in rng]
+        (a11, _a12), (a21, _a22) = ceA[k]
+        b1, b2 = ceB[k]
+        x1, x2 = a11 * x1 + b1 * u, x2 + a21 * x1 + b2 * u
+        w = noise[k]
+        r1, r2 = ra11 * r1 + ra12 * r2 + rb1 * w, ra21 * r1 + ra22 * r2 + rb2 * w
+    return E

@@ -1,0 +1,319 @@
+"""Run a study on Dask: frequency-domain stage, time-domain chunks, Parquet, outputs.
+
+Layout of the output folder ``DIR``:
+
+- ``manifest.json``: study definition, seed, selection, chunk size (a resume must match);
+- ``fcases.parquet``: one row per frequency-domain case (ROI start, phase margins);
+- ``chunks/c<first case>_<count>.parquet``: one file per finished chunk, written atomically by
+  the client as results arrive, so a killed run resumes with the chunks not yet written;
+- ``cases.parquet``: every time-domain case with its parameters and reductions;
+- ``table5.csv``, ``best_n.csv``, ``fig9_boxplots.png``, ``report.md``.
+
+Chunks go to the scheduler as tasks (``dask.distributed``): an embedded ``LocalCluster`` by
+default, or any running scheduler (``tcp://host:port``). Results depend only on the study, the
+seed and the case ids, never on the workers or the chunk size.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from app.errors import UserError
+from app.simulate.chunk import fdomain_case, run_chunk
+from app.simulate.study import Study, select_cases
+
+__all__ = ["RunOptions", "RunResult", "plan_chunks", "run_study"]
+
+MANIFEST_VERSION = 1
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a study.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder.
+    seed : int
+        Study seed (remnant noise).
+    subset : int or None
+        Number of cases (``select_cases``); None for all.
+    scheduler : str or None
+        Address of a running Dask scheduler; None starts a ``LocalCluster``.
+    workers : int or None
+        Workers of the ``LocalCluster`` (default: CPU count).
+    chunk_size : int
+        Cases per chunk, at most one frequency-domain case (400 for the seed).
+    progress : bool
+        Show a progress bar with ETA.
+    """
+
+    out: Path
+    seed: int = 0
+    subset: int | None = None
+    scheduler: str | None = None
+    workers: int | None = None
+    chunk_size: int = 400
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run did: chunks computed now / found on disk, wall time [s]."""
+
+    n_cases: int
+    chunks_total: int
+    chunks_computed: int
+    chunks_reused: int
+    wall_s: float
+
+
+def plan_chunks(study: Study, case_ids: np.ndarray, chunk_size: int) -> list[np.ndarray]:
+    """Split the selected cases into chunks of one frequency-domain case each."""
+    if chunk_size <= 0:
+        raise ValueError("chunk_size must be positive")
+    ids = np.sort(np.asarray(case_ids, dtype=np.int64))
+    fc = ids // study.per_fcase
+    chunks: list[np.ndarray] = []
+    for f in np.unique(fc):
+        mine = ids[fc == f]
+        for i in range(0, mine.size, chunk_size):
+            chunks.append(mine[i : i + chunk_size])
+    return chunks
+
+
+def _chunk_name(ids: np.ndarray) -> str:
+    return f"c{int(ids[0]):06d}_{ids.size:04d}.parquet"
+
+
+def _write_table(table: pa.Table, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def _manifest(study: Study, opts: RunOptions) -> dict[str, Any]:
+    return {
+        "version": MANIFEST_VERSION,
+        "study": {k: list(v) if isinstance(v, tuple) else v for k, v in study.to_dict().items()},
+        "seed": int(opts.seed),
+        "subset": opts.subset,
+        "chunk_size": int(opts.chunk_size),
+    }
+
+
+def _check_or_write_manifest(study: Study, opts: RunOptions) -> None:
+    path = opts.out / "manifest.json"
+    want = _manifest(study, opts)
+    if path.exists():
+        try:
+            have = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise UserError(f"{path}: not a readable study manifest ({exc})") from exc
+        for key in ("version", "study", "seed", "subset", "chunk_size"):
+            if have.get(key) != want[key]:
+                raise UserError(
+                    f"{path}: {key} differs from this run ({have.get(key)!r} on disk, "
+                    f"{want[key]!r} now); resume with the same options or use another --out"
+                )
+        return
+    opts.out.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name("manifest.json.tmp")
+    tmp.write_text(json.dumps(want, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def _fdomain_task(study: Study, fcase_ids: list[int]) -> list[dict[str, float]]:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return [fdomain_case(study, i) for i in fcase_ids]
+
+
+def _chunk_task(
+    study: Study, seed: int, ids: np.ndarray, roi_start: float
+) -> dict[str, np.ndarray]:
+    return run_chunk(study, seed, ids, roi_start)
+
+
+@contextmanager
+def _client(opts: RunOptions) -> Iterator[Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if opts.scheduler:
+        try:
+            client = Client(opts.scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise UserError(
+                f"--scheduler {opts.scheduler}: no Dask scheduler answered ({exc}); "
+                "expected tcp://HOST:PORT of a running `dask scheduler`"
+            ) from exc
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = opts.workers or os.cpu_count() or 1
+    # One BLAS thread per worker process: the workers are the parallelism.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    cluster = LocalCluster(
+        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
+
+
+class _Progress:
+    """Rich progress bar with ETA, or nothing."""
+
+    def __init__(self, enabled: bool, total: int, done: int, label: str) -> None:
+        self._bar: Any = None
+        if enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+            )
+            self._bar.start()
+            self._task = self._bar.add_task(label, total=total, completed=done)
+
+    def advance(self) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def _fdomain_stage(client: Any, study: Study, fcase_ids: list[int], opts: RunOptions) -> pa.Table:
+    path = opts.out / "fcases.parquet"
+    if path.exists():
+        table = pq.read_table(path)
+        if sorted(int(x) for x in table.column("fcase_id").to_pylist()) == fcase_ids:
+            return table
+    groups = [fcase_ids[i : i + 5] for i in range(0, len(fcase_ids), 5)]
+    futures = client.map(_fdomain_task, [study] * len(groups), groups, pure=False)
+    bar = _Progress(opts.progress, len(groups), 0, "f-domain cases")
+    rows: list[dict[str, float]] = []
+    from dask.distributed import as_completed
+
+    try:
+        for fut in as_completed(futures):
+            rows.extend(fut.result())
+            bar.advance()
+    finally:
+        bar.close()
+    rows.sort(key=lambda r: r["fcase_id"])
+    cols = {k: [r[k] for r in rows] for k in rows[0]}
+    arrays = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    arrays["fcase_id"] = arrays["fcase_id"].astype(np.int64)
+    arrays["has_roi"] = arrays["has_roi"].astype(bool)
+    table = pa.table({k: pa.array(v) for k, v in arrays.items()})
+    _write_table(table, path)
+    return table
+
+
+def _to_table(cols: dict[str, np.ndarray]) -> pa.Table:
+    return pa.table({k: pa.array(np.asarray(v)) for k, v in cols.items()})
+
+
+def run_study(
+    study: Study, opts: RunOptions, on_chunk: Callable[[Path], None] | None = None
+) -> RunResult:
+    """Run (or resume) a study and write every output into ``opts.out``.
+
+    Parameters
+    ----------
+    study : Study
+    opts : RunOptions
+    on_chunk : callable, optional
+        Called with the path of every chunk file written (tests).
+
+    Returns
+    -------
+    RunResult
+    """
+    t0 = time.perf_counter()
+    if opts.chunk_size > study.per_fcase:
+        raise UserError(
+            f"--chunk-size {opts.chunk_size}: at most {study.per_fcase} "
+            "(one frequency-domain case) expected"
+        )
+    _check_or_write_manifest(study, opts)
+    ids = select_cases(study, opts.subset)
+    chunks = plan_chunks(study, ids, opts.chunk_size)
+    chunk_dir = opts.out / "chunks"
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    todo = [c for c in chunks if not (chunk_dir / _chunk_name(c)).exists()]
+    fcase_ids = sorted({int(i) for i in np.unique(ids // study.per_fcase)})
+    with _client(opts) as client:
+        ftable = _fdomain_stage(client, study, fcase_ids, opts)
+        roi = dict(
+            zip(
+                (int(x) for x in ftable.column("fcase_id").to_pylist()),
+                (float(x) for x in ftable.column("roi_start").to_pylist()),
+                strict=True,
+            )
+        )
+        if todo:
+            from dask.distributed import as_completed
+
+            study_f = client.scatter(study, broadcast=True)
+            futures = {}
+            for c in todo:
+                fut = client.submit(
+                    _chunk_task,
+                    study_f,
+                    opts.seed,
+                    c,
+                    roi[int(c[0] // study.per_fcase)],
+                    pure=False,
+                )
+                futures[fut] = c
+            bar = _Progress(opts.progress, len(chunks), len(chunks) - len(todo), "t-domain chunks")
+            try:
+                for fut in as_completed(futures):
+                    cols = fut.result()
+                    path = chunk_dir / _chunk_name(futures[fut])
+                    _write_table(_to_table(cols), path)
+                    if on_chunk is not None:
+                        on_chunk(path)
+                    bar.advance()
+            finally:
+                bar.close()
+    tables = [pq.read_table(chunk_dir / _chunk_name(c)) for c in chunks]
+    cases = pa.concat_tables(tables).sort_by("case_id")
+    _write_table(cases, opts.out / "cases.parquet")
+    from app.simulate.outputs import write_outputs
+
+    wall = time.perf_counter() - t0
+    write_outputs(study, opts, cases, ftable, wall_s=wall, chunks_computed=len(todo))
+    return RunResult(ids.size, len(chunks), len(todo), len(chunks) - len(todo), wall)
