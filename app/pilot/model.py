@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import quad
 
 __all__ = [
@@ -297,8 +298,14 @@ def _log_mag_phase(
     w_nm: float,
     z_nm: float,
     delay: str,
+    c1: np.ndarray | None = None,
+    c2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``ln |H_OL|`` and the unwrapped phase [rad] from the factors, all real arithmetic."""
+    """``ln |H_OL|`` and the unwrapped phase [rad] from the factors, all real arithmetic.
+
+    ``c1, c2`` are the Pade all-pass coefficients ``(c2 s^2 - c1 s + 1) / (c2 s^2 + c1 s + 1)``
+    for ``delay="pade2"``; by default ``tau_e / 2`` and ``tau_e^2 / 12``.
+    """
     w2 = w * w
     nre = w_nm * w_nm - w2
     nim = 2.0 * z_nm * w_nm * w
@@ -314,7 +321,10 @@ def _log_mag_phase(
     if delay == "exact":
         delay_phase = -x
     elif delay == "pade2":
-        delay_phase = -2.0 * np.arctan2(x / 2.0, 1.0 - x * x / 12.0)
+        if c1 is None or c2 is None:
+            delay_phase = -2.0 * np.arctan2(x / 2.0, 1.0 - x * x / 12.0)
+        else:
+            delay_phase = -2.0 * np.arctan2(c1 * w, 1.0 - c2 * w2)
     else:
         raise ValueError(f"delay must be one of {DELAY_MODELS}, got {delay!r}")
     phase = (
@@ -329,17 +339,18 @@ def _log_mag_phase(
 
 
 def open_loop_margins(
-    Kc: np.ndarray,
-    wb: np.ndarray,
-    Kp: np.ndarray,
-    tau_L: np.ndarray,
-    tau_e: np.ndarray,
+    Kc: ArrayLike,
+    wb: ArrayLike,
+    Kp: ArrayLike,
+    tau_L: ArrayLike,
+    tau_e: ArrayLike,
     w_nm: float = NMS_FREQ_RAD_S,
     z_nm: float = NMS_DAMPING,
     delay: str = "exact",
     grid: np.ndarray | None = None,
     iterations: int = 60,
     wrap: bool = False,
+    pade: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Crossover frequency and phase margin of ``H_p H_CE`` for many parameter sets at once.
 
@@ -364,6 +375,10 @@ def open_loop_margins(
         Bisection steps.
     wrap : bool
         Fold the margin into [-180, 180) deg.
+    pade : tuple of array_like, optional
+        ``(c1, c2)`` of the all-pass ``(c2 s^2 - c1 s + 1) / (c2 s^2 + c1 s + 1)`` used for
+        ``delay="pade2"`` instead of ``(tau_e / 2, tau_e^2 / 12)``: the Appendix A pilot
+        moves each coefficient on its own sigmoid (``app.pilot.transition``).
 
     Returns
     -------
@@ -372,17 +387,24 @@ def open_loop_margins(
     phi_m_deg : ndarray
         Phase margin [deg], nan likewise.
     """
-    Kc, wb, Kp, tau_L, tau_e = (
-        np.asarray(a, dtype=float) for a in np.broadcast_arrays(Kc, wb, Kp, tau_L, tau_e)
+    c1_in, c2_in = (tau_e, tau_e) if pade is None else pade
+    Kc, wb, Kp, tau_L, tau_e, c1, c2 = (
+        np.asarray(a, dtype=float)
+        for a in np.broadcast_arrays(Kc, wb, Kp, tau_L, tau_e, c1_in, c2_in)
     )
     shape = Kc.shape
-    Kc, wb, Kp, tau_L, tau_e = (a.reshape(-1) for a in (Kc, wb, Kp, tau_L, tau_e))
+    Kc, wb, Kp, tau_L, tau_e, c1, c2 = (a.reshape(-1) for a in (Kc, wb, Kp, tau_L, tau_e, c1, c2))
+    if pade is None:
+        c1 = 0.5 * tau_e
+        c2 = tau_e * tau_e / 12.0
     if grid is None:
         grid = np.logspace(-3.0, 3.0, 400)
     lw = np.log(np.asarray(grid, dtype=float))
     col = (Kc[:, None], wb[:, None], Kp[:, None], tau_L[:, None], tau_e[:, None])
     with np.errstate(divide="ignore"):
-        lm, _ = _log_mag_phase(np.exp(lw)[None, :], *col, w_nm, z_nm, delay)
+        lm, _ = _log_mag_phase(
+            np.exp(lw)[None, :], *col, w_nm, z_nm, delay, c1[:, None], c2[:, None]
+        )
     above = lm > 0.0
     rows, cols = np.nonzero(above[:, :-1] != above[:, 1:])
     wc = np.full(Kc.size, np.nan)
@@ -393,14 +415,15 @@ def open_loop_margins(
     hi = lw[cols + 1].copy()
     lo_above = above[rows, cols]
     par = (Kc[rows], wb[rows], Kp[rows], tau_L[rows], tau_e[rows])
+    cr = (c1[rows], c2[rows])
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        m, _ = _log_mag_phase(np.exp(mid), *par, w_nm, z_nm, delay)
+        m, _ = _log_mag_phase(np.exp(mid), *par, w_nm, z_nm, delay, *cr)
         same = (m > 0.0) == lo_above
         lo = np.where(same, mid, lo)
         hi = np.where(same, hi, mid)
     w_cross = np.exp(0.5 * (lo + hi))
-    _, ph = _log_mag_phase(w_cross, *par, w_nm, z_nm, delay)
+    _, ph = _log_mag_phase(w_cross, *par, w_nm, z_nm, delay, *cr)
     if wrap:
         margin = np.remainder(np.degrees(ph), 360.0) - 180.0
     else:
