@@ -29,6 +29,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "analyze",
     "margins",
     "timing_check",
+    "simulate",
 )
 
 

@@ -46,8 +46,8 @@ def fdomain_case(study: Study, fcase_id: int) -> dict[str, float]:
     """
     fc = fcase(study, fcase_id)
     M_pilot = study.M_ce + fc.dM
-    k0 = int(round(study.scan_start / study.dt))
-    k1 = int(round(M_pilot / study.dt))
+    k0 = round(study.scan_start / study.dt)
+    k1 = round(M_pilot / study.dt)
     t = study.t[k0 : k1 + 1]
     from app.simulate.loop import fdomain_margins
 
@@ -139,13 +139,13 @@ def run_chunk(
     dE[0] = 0.0
     np.subtract(E[1:], E[:-1], out=dE[1:])
     dE[1:] /= dt
-    ks0 = int(round(study.sigma_window[0] / dt))
-    ks1 = int(round(study.sigma_window[1] / dt))
-    k0 = int(round(study.scan_start / dt))
+    ks0 = round(study.sigma_window[0] / dt)
+    ks1 = round(study.sigma_window[1] / dt)
+    k0 = round(study.scan_start / dt)
     M_pilot = study.M_ce + fc.dM
-    kend = int(round(M_pilot / dt))
+    kend = round(M_pilot / dt)
     has_roi = math.isfinite(roi_start)
-    kr = int(round(roi_start / dt)) if has_roi else kend + 1
+    kr = round(roi_start / dt) if has_roi else kend + 1
     out: dict[str, np.ndarray] = dict(cases)
     out["noise_seed"] = np.full(ids.size, int(seed), dtype=np.int64)
     out["Kn1"] = kn[:, 0]

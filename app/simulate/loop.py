@@ -11,13 +11,13 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm
+from app.simulate.expm import expm_batch
 
 from app.dynamics.controlled_element import zoh_matrices
 from app.dynamics.sigmoid import sigmoid_weight
 from app.pilot.model import PilotParams, remnant_gain, var_pilot
 from app.pilot.simulated import zoh_discretise
-from app.simulate import pilot_elements
+from app.pilot.transition import PilotElements, frozen_margins, pilot_elements, pilot_state_space
 from app.simulate.kernel import LoopCoefficients
 from app.simulate.study import Study, fcase_table
 
@@ -87,79 +87,85 @@ def _ce_tick_params(study: Study, G_ce: float, t: np.ndarray) -> tuple[np.ndarra
     return Kc, wb
 
 
-@lru_cache(maxsize=8)
+def _elements(
+    study: Study, kp_mult: float, G_pilot: float, dM: float, t: np.ndarray, unit_kn: bool
+) -> PilotElements:
+    """Appendix A elements (``app.pilot.transition``) of the case's pilot at ``t``."""
+    p1, p2 = var_pilots(study, kp_mult)
+    kn1, kn2 = _unit_remnant_gains(study, kp_mult) if unit_kn else (0.0, 0.0)
+    return pilot_elements(t, p1, p2, G_pilot, study.M_ce + dM, kn1, kn2)
+
+
+@lru_cache(maxsize=32)
 def _pilot_discretisation(
     study: Study, G_pilot: float, dM: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """ZOH ``(Ad, Bd)`` per tick of the pilot's states and the exact delay in samples.
 
-    The pilot's state matrix does not depend on ``K_p x`` (Appendix A: only the output row
-    holds the gains), so it is shared by the four gain multipliers.
+    The state matrix of Eq. A.4 holds only the Pade and neuromuscular terms (the gains sit
+    in the output row), so it is shared by the four gain multipliers.
     """
     t = study.t
-    traj = pilot_elements.trajectory(study, 1.0, G_pilot, study.M_ce + dM, t)
-    if traj.A is not None:
-        n = traj.A.shape[1]
+    el = _elements(study, 1.0, G_pilot, dM, t, unit_kn=False)
+    if study.delay == "pade2":
+        A, B, _, _ = pilot_state_space(el)
+        n = A.shape[-1]
         aug = np.zeros((t.size, n + 1, n + 1))
-        aug[:, :n, :n] = traj.A * study.dt
-        aug[:, :n, n] = traj.B * study.dt
+        aug[:, :n, :n] = A * study.dt
+        aug[:, :n, n] = B[:, :, 0] * study.dt
         # Unique rows only: a fast sigmoid is exactly 0 or 1 on most ticks.
-        flat = aug.reshape(t.size, -1)
-        uniq, inv = np.unique(flat, axis=0, return_inverse=True)
-        ex = expm(uniq.reshape(-1, n + 1, n + 1))[np.asarray(inv).reshape(-1)]
+        uniq, inv = np.unique(aug.reshape(t.size, -1), axis=0, return_inverse=True)
+        ex = expm_batch(uniq.reshape(-1, n + 1, n + 1))[np.asarray(inv).reshape(-1)]
         return ex[:, :n, :n].copy(), ex[:, :n, n].copy(), None
+    # Exact delay: the neuromuscular filter acts on the delayed error; the lead
+    # (K_e s + K_p) commutes with it and becomes the output row (K_p, K_e) on (x, x').
     wn, z = study.w_nm, study.z_nm
     ad, bd = zoh_discretise(
         np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]]), np.array([0.0, wn * wn]), study.dt
     )
-    assert traj.tau_e is not None
     return (
         np.broadcast_to(ad, (t.size, 2, 2)).copy(),
         np.broadcast_to(bd, (t.size, 2)).copy(),
-        traj.tau_e / study.dt,
+        el.tau_e / study.dt,
     )
 
 
 def loop_coefficients(study: Study, fc: FCase) -> LoopCoefficients:
     """Tick coefficients of the loop for the frequency-domain case ``fc`` (unit remnant)."""
     t = study.t
-    M_pilot = study.M_ce + fc.dM
     Ad, Bd, delay = _pilot_discretisation(study, fc.G_pilot, fc.dM)
-    traj = pilot_elements.trajectory(study, fc.kp_mult, fc.G_pilot, M_pilot, t)
+    el = _elements(study, fc.kp_mult, fc.G_pilot, fc.dM, t, unit_kn=True)
+    if study.delay == "pade2":
+        pilot_C = pilot_state_space(el)[2][:, 0, :]
+    else:
+        pilot_C = np.stack([el.Kp, el.Ke], axis=1)
     Kc, wb = _ce_tick_params(study, fc.G_ce, t)
-    ceA = np.empty((t.size, 2, 2))
-    ceB = np.empty((t.size, 2))
     pairs, inv = np.unique(np.stack([Kc, wb], axis=1), axis=0, return_inverse=True)
-    inv = np.asarray(inv).reshape(-1)
-    for i, (kc, w) in enumerate(pairs):
-        a, b = zoh_matrices(float(kc), float(w), study.dt, study.ce_gain_on)
-        sel = inv == i
-        ceA[sel] = a
-        ceB[sel] = b
+    mats = [zoh_matrices(float(kc), float(w), study.dt, study.ce_gain_on) for kc, w in pairs]
+    idx = np.asarray(inv).reshape(-1)
+    ceA = np.stack([m[0] for m in mats])[idx]
+    ceB = np.stack([m[1] for m in mats])[idx]
     y_gain = Kc.copy() if study.ce_gain_on == "output" else np.ones_like(t)
     tn = study.tau_n
     rem_Ad, rem_Bd = zoh_discretise(
         np.array([[-1.0 / tn, 0.0], [1.0 / tn, -1.0 / tn]]), np.array([1.0 / tn, 0.0]), study.dt
     )
-    kn1, kn2 = _unit_remnant_gains(study, fc.kp_mult)
-    s_p = sigmoid_weight(t, fc.G_pilot, M_pilot)
-    Kn = kn1 + (kn2 - kn1) * s_p
     return LoopCoefficients(
         pilot_Ad=Ad,
         pilot_Bd=Bd,
-        pilot_C=traj.C,
+        pilot_C=pilot_C,
         delay_steps=delay,
         ce_Ad=ceA,
         ce_Bd=ceB,
         y_gain=y_gain,
         rem_Ad=rem_Ad,
         rem_Bd=rem_Bd,
-        Kn=Kn,
+        Kn=el.Kn,
     )
 
 
 def fdomain_margins(study: Study, fc: FCase, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Crossover [rad/s] and phase margin [deg] of the frozen-time open loop at ``t``."""
     Kc, wb = _ce_tick_params(study, fc.G_ce, t)
-    traj = pilot_elements.trajectory(study, fc.kp_mult, fc.G_pilot, study.M_ce + fc.dM, t)
-    return pilot_elements.margins(study, traj, Kc, wb)
+    el = _elements(study, fc.kp_mult, fc.G_pilot, fc.dM, t, unit_kn=False)
+    return frozen_margins(el, Kc, wb, delay=study.delay)

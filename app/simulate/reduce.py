@@ -119,7 +119,7 @@ def best_n(
     grid = np.asarray(n_grid, dtype=float)
     rows: list[dict[str, float | str]] = []
     for sig in SIGNALS:
-        ids, acc = accuracy_by_fcase(cols, sig, grid, tn_rule)
+        _ids, acc = accuracy_by_fcase(cols, sig, grid, tn_rule)
         b = fcase_best(cols, sig, grid, tn_rule)
         for g in g_values:
             sel = b["G_ce"] == g

@@ -140,7 +140,7 @@ class Study:
     @property
     def n_steps(self) -> int:
         """Samples per run, ``t = 0, dt, ..., duration_s``."""
-        return int(round(self.duration_s / self.dt)) + 1
+        return round(self.duration_s / self.dt) + 1
 
     @property
     def t(self) -> np.ndarray:
