@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from app.dynamics.sigmoid import sigmoid_weight
 from app.simulate.kernel import simulate_batch
 from app.simulate.loop import fcase, loop_coefficients, remnant_gains
 from app.simulate.study import Study, case_table
@@ -51,7 +52,17 @@ def fdomain_case(study: Study, fcase_id: int) -> dict[str, float]:
     t = study.t[k0 : k1 + 1]
     from app.simulate.loop import fdomain_margins
 
-    _, pm = fdomain_margins(study, fc, t)
+    # Before either sigmoid has moved by 1e-12 the loop is DYN1's to rounding: one
+    # evaluation stands for all those ticks.
+    s_ce = sigmoid_weight(t, fc.G_ce, study.M_ce)
+    s_p = sigmoid_weight(t, fc.G_pilot, M_pilot)
+    moving = np.maximum(s_ce, s_p) >= 1e-12
+    first = int(np.argmax(moving)) if moving.any() else t.size
+    pm = np.empty(t.size)
+    _, pm_still = fdomain_margins(study, fc, t[:1])
+    pm[:first] = pm_still[0]
+    if first < t.size:
+        _, pm[first:] = fdomain_margins(study, fc, t[first:])
     low = np.flatnonzero(pm <= study.roi_limit_deg)
     has = bool(low.size)
     i_min = int(np.nanargmin(pm))

@@ -104,10 +104,16 @@ def _write_table(table: pa.Table, path: Path) -> None:
     os.replace(tmp, path)
 
 
+#: Study fields that only change the summaries, not the simulated cases: a resume may change
+#: them (the outputs are rewritten from cases.parquet).
+SUMMARY_FIELDS: frozenset[str] = frozenset({"tn_rule", "n_grid"})
+
+
 def _manifest(study: Study, opts: RunOptions) -> dict[str, Any]:
+    fields = {k: v for k, v in study.to_dict().items() if k not in SUMMARY_FIELDS}
     return {
         "version": MANIFEST_VERSION,
-        "study": {k: list(v) if isinstance(v, tuple) else v for k, v in study.to_dict().items()},
+        "study": {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()},
         "seed": int(opts.seed),
         "subset": opts.subset,
         "chunk_size": int(opts.chunk_size),
