@@ -118,7 +118,9 @@ def test_kernel_matches_python_control_on_a_time_invariant_loop() -> None:
     assert coef.Kn[0] == pytest.approx(Kn, rel=1e-12)
     Pd = control.ss(control.sample_system(control.ss(Hp), st.dt, "zoh"), inputs="e", outputs="up")
     Cd = control.ss(control.sample_system(control.ss(Hce), st.dt, "zoh"), inputs="u", outputs="y")
-    Rd = control.ss(control.sample_system(control.ss(Kn * Hn), st.dt, "zoh"), inputs="w", outputs="n")
+    Rd = control.ss(
+        control.sample_system(control.ss(Kn * Hn), st.dt, "zoh"), inputs="w", outputs="n"
+    )
     sum_u = control.summing_junction(["up", "n"], "u", dt=st.dt)
     sum_e = control.summing_junction(["f", "-y"], "e", dt=st.dt)
     loop = control.interconnect([Pd, Cd, Rd, sum_u, sum_e], inputs=["f", "w"], outputs="e")
@@ -207,7 +209,9 @@ def test_roi_starts_where_the_frozen_margin_first_reaches_15_deg() -> None:
     s = control.tf("s")
     L = control.ss2tf(A, B, C, D) * Kc / (s * (s + wb))
     _, pm_ref, _, _ = control.margin(L)
-    assert pm_ref == pytest.approx(pm[1], abs=1e-3) or pm_ref - 360 == pytest.approx(pm[1], abs=1e-3)
+    assert pm_ref == pytest.approx(pm[1], abs=1e-3) or pm_ref - 360 == pytest.approx(
+        pm[1], abs=1e-3
+    )
     # the lazy pilot keeps its margin: no ROI
     assert not fdomain_case(SEED, 0)["has_roi"]
 
@@ -219,7 +223,8 @@ def test_chunk_results_do_not_depend_on_the_chunking() -> None:
     st = dataclasses.replace(SEED, duration_s=70.0, M_ce=50.0)
     ids = np.arange(800 + 17, 800 + 23)
     whole = run_chunk(st, 9, ids, 50.5)
-    parts = [run_chunk(st, 9, ids[:2], 50.5), run_chunk(st, 9, ids[2:], 50.5)]
+    parts = [run_chunk(st, 9, ids[:1], 50.5), run_chunk(st, 9, ids[1:3], 50.5)]
+    parts.append(run_chunk(st, 9, ids[3:], 50.5))
     for key, v in whole.items():
         joined = np.concatenate([p[key] for p in parts])
         assert np.array_equal(v, joined, equal_nan=True), key

@@ -95,17 +95,17 @@ def noise_for_cases(study: Study, seed: int, case_ids: np.ndarray) -> np.ndarray
 
 
 def _first_cross_time(z: np.ndarray, n: float, k0: int, dt: float) -> np.ndarray:
-    hit = z[k0:] > n
-    any_hit = hit.any(axis=0)
-    first = np.argmax(hit, axis=0)
+    hit = z[:, k0:] > n
+    any_hit = hit.any(axis=1)
+    first = np.argmax(hit, axis=1)
     return np.where(any_hit, (first + k0) * dt, np.nan)
 
 
 def _seg_max(z: np.ndarray, a: int, b: int) -> np.ndarray:
-    """Column maxima of ``z[a:b]``; 0 for an empty segment (no crossing possible)."""
+    """Row maxima of ``z[:, a:b]``; 0 for an empty segment (no crossing possible)."""
     if b <= a:
-        return np.zeros(z.shape[1])
-    return z[a:b].max(axis=0)
+        return np.zeros(z.shape[0])
+    return z[:, a:b].max(axis=1)
 
 
 def run_chunk(
@@ -143,13 +143,15 @@ def run_chunk(
     kn = np.array([remnant_gains(study, fc.kp_mult, float(p)) for p in P])
     q = np.sqrt(P / (1.0 - P))
     W = noise_for_cases(study, seed, ids) * (q / math.sqrt(study.dt))
-    E = simulate_batch(coef, F, W)
+    # One contiguous row per case: every reduction then sums a row in the same order
+    # whatever the number of cases in the chunk (numpy reduces strided columns differently).
+    E = np.ascontiguousarray(simulate_batch(coef, F, W).T)
     del F, W
     dt = study.dt
     dE = np.empty_like(E)
-    dE[0] = 0.0
-    np.subtract(E[1:], E[:-1], out=dE[1:])
-    dE[1:] /= dt
+    dE[:, 0] = 0.0
+    np.subtract(E[:, 1:], E[:, :-1], out=dE[:, 1:])
+    dE[:, 1:] /= dt
     ks0 = round(study.sigma_window[0] / dt)
     ks1 = round(study.sigma_window[1] / dt)
     k0 = round(study.scan_start / dt)
@@ -165,15 +167,15 @@ def run_chunk(
     out["roi_end"] = np.full(ids.size, M_pilot)
     out["has_roi"] = np.full(ids.size, has_roi)
     for name, X in (("e", E), ("de", dE)):
-        sigma = X[ks0:ks1].std(axis=0, ddof=1)
-        Z = np.abs(X) / sigma
+        sigma = X[:, ks0:ks1].std(axis=1, ddof=1)
+        Z = np.abs(X) / sigma[:, None]
         out[f"sigma_{name}"] = sigma
         out[f"{name}_pre_max"] = _seg_max(Z, k0, kr)
         out[f"{name}_roi_max"] = _seg_max(Z, kr, kend + 1) if has_roi else np.zeros(ids.size)
-        out[f"{name}_all_max"] = _seg_max(Z, k0, Z.shape[0])
+        out[f"{name}_all_max"] = _seg_max(Z, k0, Z.shape[1])
         out[f"{name}_t_cross_seed"] = _first_cross_time(Z, SEED_THRESHOLDS[name], k0, dt)
         out[f"{name}_rms_roi"] = (
-            np.sqrt(np.mean(X[kr : kend + 1] ** 2, axis=0))
+            np.sqrt(np.mean(X[:, kr : kend + 1] ** 2, axis=1))
             if has_roi
             else np.full(ids.size, np.nan)
         )

@@ -158,7 +158,7 @@ def _client(opts: RunOptions) -> Iterator[Any]:
 
     if opts.scheduler:
         try:
-            client = Client(opts.scheduler, timeout="20s")
+            client = Client(opts.scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
             raise UserError(
                 f"--scheduler {opts.scheduler}: no Dask scheduler answered ({exc}); "
