@@ -277,7 +277,7 @@ def test_table5_and_best_n_from_hand_made_groups() -> None:
     assert b["trigger_n"].tolist() == [2.5, 3.6]
     rows = [r for r in table5(cols, grid, "dyn1", (0.5,)) if r["signal"] == "e"]
     assert rows[0]["accuracy_pct"] == 100.0 and rows[0]["trigger_n"] == pytest.approx(3.05)
-    bn = [r for r in best_n(cols, grid, "dyn1", (0.5,)) if r["signal"] == "e"][0]
+    bn = next(r for r in best_n(cols, grid, "dyn1", (0.5,)) if r["signal"] == "e")
     assert bn["n"] == 3.6 and bn["accuracy_pct"] == 100.0
-    de = [r for r in table5(cols, grid, "dyn1", (0.5,)) if r["signal"] == "de"][0]
+    de = next(r for r in table5(cols, grid, "dyn1", (0.5,)) if r["signal"] == "de")
     assert de["accuracy_pct"] == 0.0 and de["trigger_n"] == 2.0  # all FN: first n

@@ -11,13 +11,13 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from app.simulate.expm import expm_batch
 
 from app.dynamics.controlled_element import zoh_matrices
 from app.dynamics.sigmoid import sigmoid_weight
 from app.pilot.model import PilotParams, remnant_gain, var_pilot
 from app.pilot.simulated import zoh_discretise
 from app.pilot.transition import PilotElements, frozen_margins, pilot_elements, pilot_state_space
+from app.simulate.expm import expm_batch
 from app.simulate.kernel import LoopCoefficients
 from app.simulate.study import Study, fcase_table
 
