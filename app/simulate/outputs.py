@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow as pa
 
 from app.simulate.reduce import SIGNALS, best_n, fcase_best, table5
-from app.simulate.study import Study
+from app.simulate.study import TN_RULES, Study
 
 if TYPE_CHECKING:
     from app.simulate.runner import RunOptions
@@ -85,7 +85,7 @@ def boxplots(study: Study, cols: dict[str, np.ndarray], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _fmt(x: float, nd: int = 2) -> str:
+def _fmt(x: Any, nd: int = 2) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
 
@@ -160,6 +160,35 @@ def _report(
             f"| {SIGNAL_LABEL[r['signal']]} | {r['G_ce']:g} | {_fmt(r['n'], 1)} | {seed_n:.1f} | "
             f"{_fmt(r['accuracy_pct'])} | {seed_a:.2f} |"
         )
+    L.append("")
+    L.append("## The same under the other no-ROI rules (accuracy % / trigger n; best n)")
+    L.append("")
+    L.append("| rule | signal | " + " | ".join(f"G_CE {g:g}" for g in study.G_ce) + " |")
+    L.append("|---|---|" + "---|" * len(study.G_ce))
+    grid = np.asarray(study.n_grid)
+    for rule in TN_RULES:
+        t5r = table5(cols, grid, rule, study.G_ce)
+        bnr = best_n(cols, grid, rule, study.G_ce)
+        for sig in SIGNALS:
+            cells = [
+                f"{_fmt(a['accuracy_pct'])} / {_fmt(a['trigger_n'])}; {_fmt(b['n'], 1)}"
+                for a, b in zip(
+                    (r for r in t5r if r["signal"] == sig),
+                    (r for r in bnr if r["signal"] == sig),
+                    strict=True,
+                )
+            ]
+            mark = " (this run)" if rule == study.tn_rule else ""
+            L.append(f"| `{rule}`{mark} | {SIGNAL_LABEL[sig]} | " + " | ".join(cells) + " |")
+    seed_cells = {
+        sig: [
+            f"{a:.2f} / {n:.2f}; {b[0]:.1f}"
+            for (a, n), b in zip(SEED_TABLE5[sig], SEED_BEST_N[sig], strict=True)
+        ]
+        for sig in SIGNALS
+    }
+    for sig in SIGNALS:
+        L.append(f"| seed | {SIGNAL_LABEL[sig]} | " + " | ".join(seed_cells[sig]) + " |")
     L.append("")
     L.append("## Other numbers beside the seed's")
     L.append("")

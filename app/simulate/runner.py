@@ -219,12 +219,58 @@ class _Progress:
             self._bar.stop()
 
 
-def _fdomain_stage(client: Any, study: Study, fcase_ids: list[int], opts: RunOptions) -> pa.Table:
+def _existing_fdomain(opts: RunOptions, fcase_ids: list[int]) -> pa.Table | None:
     path = opts.out / "fcases.parquet"
     if path.exists():
         table = pq.read_table(path)
         if sorted(int(x) for x in table.column("fcase_id").to_pylist()) == fcase_ids:
             return table
+    return None
+
+
+def _tdomain_stage(
+    client: Any,
+    study: Study,
+    opts: RunOptions,
+    chunks: list[np.ndarray],
+    todo: list[np.ndarray],
+    ftable: pa.Table,
+    on_chunk: Callable[[Path], None] | None,
+) -> None:
+    if not todo:
+        return
+    from dask.distributed import as_completed
+
+    chunk_dir = opts.out / "chunks"
+    roi = dict(
+        zip(
+            (int(x) for x in ftable.column("fcase_id").to_pylist()),
+            (float(x) for x in ftable.column("roi_start").to_pylist()),
+            strict=True,
+        )
+    )
+    study_f = client.scatter(study, broadcast=True)
+    futures = {}
+    for c in todo:
+        fut = client.submit(
+            _chunk_task, study_f, opts.seed, c, roi[int(c[0] // study.per_fcase)], pure=False
+        )
+        futures[fut] = c
+    bar = _Progress(opts.progress, len(chunks), len(chunks) - len(todo), "t-domain chunks")
+    try:
+        for fut in as_completed(futures):
+            cols = fut.result()
+            path = chunk_dir / _chunk_name(futures[fut])
+            _write_table(_to_table(cols), path)
+            if on_chunk is not None:
+                on_chunk(path)
+            bar.advance()
+    finally:
+        bar.close()
+
+
+def _fdomain_stage(client: Any, study: Study, fcase_ids: list[int], opts: RunOptions) -> pa.Table:
+    path = opts.out / "fcases.parquet"
     groups = [fcase_ids[i : i + 5] for i in range(0, len(fcase_ids), 5)]
     futures = client.map(_fdomain_task, [study] * len(groups), groups, pure=False)
     bar = _Progress(opts.progress, len(groups), 0, "f-domain cases")
@@ -280,41 +326,12 @@ def run_study(
     chunk_dir.mkdir(parents=True, exist_ok=True)
     todo = [c for c in chunks if not (chunk_dir / _chunk_name(c)).exists()]
     fcase_ids = sorted({int(i) for i in np.unique(ids // study.per_fcase)})
-    with _client(opts) as client:
-        ftable = _fdomain_stage(client, study, fcase_ids, opts)
-        roi = dict(
-            zip(
-                (int(x) for x in ftable.column("fcase_id").to_pylist()),
-                (float(x) for x in ftable.column("roi_start").to_pylist()),
-                strict=True,
-            )
-        )
-        if todo:
-            from dask.distributed import as_completed
-
-            study_f = client.scatter(study, broadcast=True)
-            futures = {}
-            for c in todo:
-                fut = client.submit(
-                    _chunk_task,
-                    study_f,
-                    opts.seed,
-                    c,
-                    roi[int(c[0] // study.per_fcase)],
-                    pure=False,
-                )
-                futures[fut] = c
-            bar = _Progress(opts.progress, len(chunks), len(chunks) - len(todo), "t-domain chunks")
-            try:
-                for fut in as_completed(futures):
-                    cols = fut.result()
-                    path = chunk_dir / _chunk_name(futures[fut])
-                    _write_table(_to_table(cols), path)
-                    if on_chunk is not None:
-                        on_chunk(path)
-                    bar.advance()
-            finally:
-                bar.close()
+    ftable = _existing_fdomain(opts, fcase_ids)
+    if todo or ftable is None:
+        with _client(opts) as client:
+            if ftable is None:
+                ftable = _fdomain_stage(client, study, fcase_ids, opts)
+            _tdomain_stage(client, study, opts, chunks, todo, ftable, on_chunk)
     tables = [pq.read_table(chunk_dir / _chunk_name(c)) for c in chunks]
     cases = pa.concat_tables(tables).sort_by("case_id")
     _write_table(cases, opts.out / "cases.parquet")
