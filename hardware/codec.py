@@ -98,7 +98,7 @@ Reading = StickReading | ButtonReading
 
 
 def _all_ones(signal: cdb.Signal) -> int:
-    return (1 << signal.length) - 1
+    return int((1 << signal.length) - 1)
 
 
 def _raw_range(signal: cdb.Signal) -> tuple[int, int]:
@@ -118,7 +118,7 @@ def _first_not_in(values: frozenset[int], signal: cdb.Signal) -> int:
     lo, hi = _raw_range(signal)
     for candidate in (0, hi, *range(lo, hi + 1)):
         if candidate not in values:
-            return candidate
+            return int(candidate)
     raise ValueError(f"signal {signal.name} has no raw value outside {sorted(values)}")
 
 
@@ -181,7 +181,9 @@ class StickBinding:
         if value in self.error_values:
             return StickReading(0.0, "error_value", f"{self.signal}={value}")
         sig = self.message.get_signal_by_name(self.signal)
-        physical = float(sig.raw_to_scaled(value, decode_choices=False))
+        scaled = sig.raw_to_scaled(value, decode_choices=False)
+        assert isinstance(scaled, int | float)  # decode_choices=False: never a choice name
+        physical = float(scaled)
         if self.max_valid is not None and abs(physical) > self.max_valid:
             return StickReading(
                 0.0, "error_value", f"{self.signal}={physical:g} beyond {self.max_valid:g}"
@@ -311,6 +313,16 @@ class _Route:
     button: ButtonBinding | None
 
 
+def _bad_frame(route: _Route, detail: str) -> tuple[Reading, ...]:
+    """Error readings for every binding a frame carries (a fault, never an exception)."""
+    bad: list[Reading] = []
+    if route.stick is not None:
+        bad.append(StickReading(0.0, "error_value", detail))
+    if route.button is not None:
+        bad.append(ButtonReading(False, "error_value", detail))
+    return tuple(bad)
+
+
 @dataclass(frozen=True)
 class Profile:
     """A wire format for the stick and the button; build it with ``hardware.profiles``.
@@ -353,7 +365,7 @@ class Profile:
         """Readings in one frame: empty for a frame this profile does not use.
 
         One frame can carry both the stick and the button (a J1939 joystick used for both),
-        hence a tuple rather than a single reading. A frame too short for its message
+        hence a tuple rather than a single reading. A frame whose length (DLC) is not its message's
         yields error readings rather than an exception.
 
         Parameters
@@ -375,16 +387,19 @@ class Profile:
             )
         if route is None:
             return ()
+        if len(data) != route.message.length:
+            # why a fault and not a decode: a frame of another length is another device or a
+            # wrong DBC; cantools would ignore the excess bytes and report plausible values
+            detail = (
+                f"{route.message.name}: frame of {len(data)} bytes (DLC), "
+                f"expected {route.message.length} as in the DBC"
+            )
+            return _bad_frame(route, detail)
         try:
             raw = route.message.decode(bytes(data), decode_choices=False, scaling=False)
         except (DecodeError, ValueError) as exc:
             detail = f"{route.message.name}: undecodable frame ({exc})"
-            bad: list[Reading] = []
-            if route.stick is not None:
-                bad.append(StickReading(0.0, "error_value", detail))
-            if route.button is not None:
-                bad.append(ButtonReading(False, "error_value", detail))
-            return tuple(bad)
+            return _bad_frame(route, detail)
         out: list[Reading] = []
         if route.stick is not None:
             out.append(route.stick.decode(raw))  # type: ignore[arg-type]
