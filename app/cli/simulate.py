@@ -50,9 +50,9 @@ def register(subparsers: Any) -> None:
     a(
         "--tn-rule",
         dest="tn_rule",
-        choices=("dyn1", "exclude", "fn"),
+        choices=("exclude", "dyn1", "fn"),
         default=None,
-        help="how cases without a ROI count (default dyn1: scored as DYN1-like runs)",
+        help="how cases without a ROI count (default exclude; dyn1: as DYN1-like runs, TN/FP)",
     )
     a("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(func=run)

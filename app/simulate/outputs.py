@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 from pathlib import Path
@@ -136,6 +137,18 @@ def _report(
         f"({chunks_computed} chunks computed now)."
     )
     L.append("")
+    history = _history(opts.out)
+    if history:
+        L.append("Invocations on this folder (runs.jsonl):")
+        L.append("")
+        for h in history:
+            L.append(
+                f"- {h.get('finished', '?')}: {h.get('chunks_computed', '?')} chunks computed, "
+                f"wall {h.get('wall_s', float('nan')):.1f} s, scheduler "
+                f"{h.get('scheduler') or 'LocalCluster'} ({h.get('workers') or 'cpu count'} "
+                f"workers), load average {h.get('load_avg')}"
+            )
+        L.append("")
     L.append("## Table 5: mean accuracy and mean trigger value per G_CE")
     L.append("")
     L.append("| signal | G_CE [1/s] | accuracy % (ours) | seed | diff | trigger n (ours) | seed |")
@@ -207,7 +220,7 @@ def _report(
     by_kp = ", ".join(
         f"K_p x {k:g}: {int(((fc['kp_mult'] == k) & ~has).sum())}" for k in study.kp_mult
     )
-    L.append(f"- cases without a ROI by gain multiplier: {by_kp}")
+    L.append(f"- frequency-domain cases without a ROI by gain multiplier: {by_kp}")
     i1 = fc["kp_mult"] == 1.0
     if i1.any():
         L.append(
@@ -232,14 +245,29 @@ def _report(
     return L
 
 
+def _history(out: Path) -> list[dict[str, Any]]:
+    path = out / "runs.jsonl"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            continue
+    return rows
+
+
 def decisions(study: Study) -> list[str]:
     """Every choice the seed does not make explicit, with the value this study uses."""
     return [
         "Cases whose frozen-time phase margin never reaches "
-        f"{study.roi_limit_deg:g} deg before M_pilot have no ROI; the seed never says how they "
-        f"count. Here: `{study.tn_rule}` (`dyn1`: scored as DYN1-like runs, a crossing is FP "
-        "and none is TN -- the only source of TN in a grid that has no DYN1 runs; `exclude`: "
-        "left out; `fn`: a missed transition).",
+        f"{study.roi_limit_deg:g} deg before M_pilot have no ROI (all dM = 0 cases: the "
+        "pilot adapts with the CE); the seed never says how they count, and its grid has no "
+        f"DYN1 runs, so TN can only come from them. Here: `{study.tn_rule}` (`exclude`: left "
+        "out, the seed's TP/FP/FN need a ROI -- this reproduces the seed's trigger values and "
+        "its 3.3 sigma; `dyn1`: scored as DYN1-like runs, a crossing is FP and none is TN; "
+        "`fn`: a missed transition). The table above gives all three.",
         "Table 5 averages, over the 60 frequency-domain cases of a G_CE, each case's highest "
         "accuracy over n (its 400 time-domain cases) and the first n reaching it (MATLAB's "
         "max); the best single n is the argmax of the mean accuracy over those 60 cases.",
@@ -276,6 +304,16 @@ def differences() -> list[str]:
         "(DYN1 0.7045, DYN2 0.0187 with K_c = 30); the seed's DYN2 pilot was therefore about 3x "
         "less aggressive than the VAR rule it states, which changes how deep phi_m falls and "
         "how loud e and de/dt get in the ROI.",
+        "de/dt at G_CE = 50 and 100: with the gain on the CE output (Eq. A.3) y = K_c x2 drops "
+        "by a third within about 0.05 s, and the drop starts a few ticks before phi_m reaches "
+        "15 deg, so de/dt crosses before the ROI (FP) in most cases (77 % at 3.7 sigma for "
+        "G_CE = 100 in our full run); the seed's de/dt accuracy falls there too (82.80, 63.57 %) "
+        "and its best n runs to 7.5 and 8.0. How steep the fall is depends on how many ticks "
+        "of the jump precede the ROI, i.e. on the solver and the margin's exact crossing.",
+        "G_CE = 0.5: the slowest transition gives the lowest accuracy in both (the seed's "
+        "explanation: the adapting pilot keeps e steady-state-like in the ROI); the level "
+        "depends strongly on the no-ROI rule (see the table above), which the seed leaves "
+        "open.",
         "The seed's mean steady-state sigma (0.87 deg, 2.08 deg/s) is over its whole grid; ours "
         "is listed above for comparison of the remnant level.",
     ]

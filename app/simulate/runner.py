@@ -338,5 +338,16 @@ def run_study(
     from app.simulate.outputs import write_outputs
 
     wall = time.perf_counter() - t0
+    entry = {
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "cases": int(ids.size),
+        "chunks_computed": len(todo),
+        "wall_s": round(wall, 2),
+        "scheduler": opts.scheduler,
+        "workers": opts.workers,
+        "load_avg": [round(x, 2) for x in os.getloadavg()],
+    }
+    with (opts.out / "runs.jsonl").open("a") as fh:
+        fh.write(json.dumps(entry) + "\n")
     write_outputs(study, opts, cases, ftable, wall_s=wall, chunks_computed=len(todo))
     return RunResult(ids.size, len(chunks), len(todo), len(chunks) - len(todo), wall)

@@ -49,10 +49,10 @@ MC_REALIZATION_PHASES: dict[int, tuple[float, ...]] = {
 
 #: How cases whose phase margin never drops to the ROI limit before M_pilot are scored
 #: (the seed is silent; README "Decisions"):
-#: ``dyn1`` -- they are DYN1-like runs: no crossing -> TN, any crossing -> FP (default);
-#: ``exclude`` -- left out of the accuracy; ``fn`` -- a transition with an empty ROI: a
-#: crossing -> FP, none -> FN (never correct).
-TN_RULES: tuple[str, ...] = ("dyn1", "exclude", "fn")
+#: ``exclude`` -- left out of the accuracy (default: the seed's categories need a ROI, and
+#: this reproduces its thresholds); ``dyn1`` -- they are DYN1-like runs: no crossing -> TN,
+#: any crossing -> FP; ``fn`` -- a transition with an empty ROI: a crossing -> FP, none -> FN.
+TN_RULES: tuple[str, ...] = ("exclude", "dyn1", "fn")
 
 
 def _n_grid() -> tuple[float, ...]:
@@ -123,7 +123,7 @@ class Study:
     scan_start: float = 30.0
     roi_limit_deg: float = 15.0
     n_grid: tuple[float, ...] = field(default_factory=_n_grid)
-    tn_rule: str = "dyn1"
+    tn_rule: str = "exclude"
 
     def __post_init__(self) -> None:
         if self.delay not in DELAY_MODELS:
