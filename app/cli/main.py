@@ -31,6 +31,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "margins",
     "timing_check",
     "verify",
+    "simulate",
 )
 
 
