@@ -89,9 +89,10 @@ class StickConfig:
     #: silent for more than this many device periods -> stale fault
     stale_periods: Annotated[int, Field(ge=1, le=1000)] = 5
     stale_value: Literal["neutral", "hold"] = "neutral"
-    #: CAN input: "poll" reads the bus inside the tick without blocking (no receive thread);
-    #: "thread" runs a receive thread in the loop process (issue 15 measures both)
-    can_receive: Literal["poll", "thread"] = "poll"
+    #: CAN input: "thread" runs a receive thread in the loop process; "poll" reads the bus
+    #: inside the tick without blocking (no thread, but the decode joins the tick's work).
+    #: scripts/bench_loop.py --part designs measures both (README: the loop process's design)
+    can_receive: Literal["poll", "thread"] = "thread"
     #: the simulated stick's CAN sender: a thread of the loop process, or a process of its own
     sim_sender: Literal["thread", "process"] = "thread"
     can: CanConfig = field(default_factory=CanConfig)
