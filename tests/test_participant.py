@@ -117,8 +117,9 @@ def test_traits_are_the_participants_own() -> None:
     many = [participant_traits(p, **TRAITS) for p in range(1, 201)]
     assert np.mean([t.k_e for t in many]) == pytest.approx(3.8, abs=0.1)
     assert np.std([math.log(t.Kp_mult) for t in many]) == pytest.approx(0.12, abs=0.03)
-    with pytest.raises(ValueError, match="number"):
-        participant_traits("x1", **TRAITS)
+    # any other id is a participant of its own, the same every time
+    assert participant_traits("pilot-a", **TRAITS) == participant_traits("pilot-a", **TRAITS)
+    assert participant_traits("pilot-a", **TRAITS) != participant_traits("pilot-b", **TRAITS)
 
 
 def _participant(display: str, G: float, traits: ParticipantTraits, seed: int = 5):

@@ -35,6 +35,7 @@ participant number alone, so a participant is the same person in every run and s
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -211,7 +212,8 @@ def participant_traits(
     Parameters
     ----------
     participant : str or int
-        Participant number (``"03"`` or 3); empty: the nominal participant (no variation).
+        Participant id (``"03"``, ``"P03"`` and 3 are the same; another id such as
+        ``"timing-check"`` gets a stable seed of its own); empty: the nominal participant.
     k_e, k_de, reaction_time_s : float
         Population means.
     k_spread, reaction_time_spread_s, gain_spread, delay_spread_s : float
@@ -223,12 +225,13 @@ def participant_traits(
     -------
     ParticipantTraits
     """
-    text = str(participant).strip().lstrip("Pp")
+    text = str(participant).strip()
     if text == "":
         return ParticipantTraits(1.0, 0.0, k_e, k_de, reaction_time_s, k_y)
-    if not text.isdigit():
-        raise ValueError(f"participant must be a number, got {participant!r}")
-    rng = np.random.default_rng([int(text), 0x50415254])
+    number = text.lstrip("Pp")
+    # "03", "P03" and 3 are the same person; any other id gets a stable seed of its own
+    key = int(number) if number.isdigit() else 1_000_000 + zlib.crc32(text.encode())
+    rng = np.random.default_rng([key, 0x50415254])
     z = rng.standard_normal(6)
     return ParticipantTraits(
         Kp_mult=float(math.exp(gain_spread * z[0])),
