@@ -50,6 +50,16 @@ def add_session_args(p: argparse.ArgumentParser) -> None:
         "(repeatable; asked once at the terminal when none is given or stored)",
     )
     p.add_argument(
+        "--monitor-window",
+        type=int,
+        nargs="?",
+        const=0,
+        default=None,
+        metavar="N",
+        help="a second window with live traces of f_t, y, e, u and the button for the "
+        "experimenter, on SDL display N (default 0); needs --screen window or fullscreen",
+    )
+    p.add_argument(
         "--note",
         action="append",
         default=[],
@@ -165,10 +175,19 @@ def experimenter_view(args: argparse.Namespace, lab: Any) -> Iterator[Any]:
     window = lab.screen.mode in ("window", "fullscreen")
     keys = None
     if not args.auto and (sys.stdin.isatty() or not window):
-        keys = TerminalKeys(sys.stdin).start()
+        keys = TerminalKeys(sys.stdin)  # started after the one question (ask_info)
+    monitor = getattr(args, "monitor_window", None)
+    if monitor is not None and not window:
+        from app.errors import UserError
+
+        raise UserError(
+            f"--monitor-window: needs --screen window or fullscreen (the screen is {lab.screen.mode})"
+        )
+    view = ExperimenterView(keys=keys, monitor_window=monitor)
     try:
-        yield ExperimenterView(keys=keys)
+        yield view
     finally:
+        view.close()
         if keys is not None:
             keys.stop()
 
@@ -196,6 +215,9 @@ def store_info_and_notes(
         mf.write_manifest(folder, manifest)
         shown = ", ".join(f"{k}={v}" for k, v in manifest.participant_info.items()) or "none"
         view.say(f"participant information: {shown}; {len(manifest.experimenter_notes)} notes")
+    if view.keys is not None:
+        # only now: in cbreak mode the key thread would take the answer's characters
+        view.keys.start()
 
 
 def run(args: argparse.Namespace) -> int:
