@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args, load_configs
+from app.markers.options import add_lsl_args
 
 G_CHOICES = ("0", "0.5", "2.94", "5.88", "100")
 
@@ -55,12 +56,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from app.cli.common import open_presenter
     from app.errors import UserError
+    from app.markers.options import sink_from_args
     from app.run.execute import RunOptions, execute_run
     from app.run.plan import RunPlan
 
@@ -84,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         stick=lab.stick.source,
         fast=args.fast,
         auto=args.auto or lab.screen.mode in ("offscreen", "none"),
+        markers=sink_from_args(args, lab.loop.rate_hz),
     )
     with open_presenter(lab, args.display) as presenter:
         result = execute_run(plan, exp, lab, args.out, opts, presenter)

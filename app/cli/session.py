@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args
+from app.markers.options import add_lsl_args
 
 
 def add_session_args(p: argparse.ArgumentParser) -> None:
@@ -62,6 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
@@ -116,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
     from app.cli.common import open_presenter
     from app.errors import UserError
+    from app.markers.options import session_start, sink_from_args
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_session
 
@@ -145,7 +148,11 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"note: display order {', '.join(displays)} is not the participant's counterbalanced order"
         )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
+    sink = sink_from_args(args, lab.loop.rate_hz)
+    session_start(
+        sink, session=manifest.session_id, participant=manifest.participant, kind="session"
+    )
+    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, markers=sink)
     outcome = run_session(
         folder, manifest, exp, lab, opts, choose_decide(args, lab), partial(open_presenter, lab),
         displays=displays, max_runs=args.max_runs,

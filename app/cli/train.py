@@ -6,6 +6,7 @@ import argparse
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args
 from app.cli.session import add_session_args
+from app.markers.options import add_lsl_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
@@ -72,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from app.cli.common import open_presenter
     from app.cli.session import choose_decide, load_session_configs
     from app.errors import UserError
+    from app.markers.options import session_start, sink_from_args
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_training
     from app.session.training import StableCriterion
@@ -99,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
         f"training {args.display} in {'new session' if created else 'session'} "
         f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
     )
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True)
+    sink = sink_from_args(args, lab.loop.rate_hz)
+    session_start(sink, session=manifest.session_id, participant=manifest.participant, kind="train")
+    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, markers=sink)
     with open_presenter(lab, args.display) as presenter:
         done, stability = run_training(
             folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,

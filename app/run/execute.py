@@ -27,6 +27,7 @@ from app.loop.clock import VirtualClock
 from app.loop.ring import H_STOP, StateRing
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler, TimingStats
+from app.markers.sink import RunMarkers
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
 from app.run.build import build_device, build_forcing, build_task, geometry_from_lab, task_spec
@@ -49,6 +50,8 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: where markers go (app.markers.EventSink, e.g. LSL); None: nowhere
+    markers: Any | None = None
 
 
 @dataclass
@@ -147,7 +150,12 @@ def _show_fault(t: float, kind: str, detail: str) -> None:
 
 
 def _recorder(
-    writer: RecordWriter, ring: StateRing, exp: ExperimentConfig, lab: LabConfig
+    writer: RecordWriter,
+    ring: StateRing,
+    exp: ExperimentConfig,
+    lab: LabConfig,
+    plan: RunPlan,
+    opts: RunOptions,
 ) -> Recorder:
     return Recorder(
         writer,
@@ -156,6 +164,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        markers=RunMarkers(opts.markers, plan) if opts.markers is not None else None,
     )
 
 
@@ -263,6 +272,8 @@ def _finish(
         first = input_faults[0]
         reason = f"input fault at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
+    if rec.markers is not None:
+        final_attrs.update(rec.markers.finish({"complete": int(complete), "valid": int(valid)}))
     final_attrs.update(
         complete=complete,
         valid=valid,
@@ -331,7 +342,7 @@ def _run_fast(
         clock = VirtualClock(time.monotonic_ns())
         sched = Scheduler(clock, rate, lab.loop.max_catchup_ticks)
         writer = RecordWriter(final, attrs, expected_ticks=spec.n_ticks)
-        rec = _recorder(writer, ring, exp, lab)
+        rec = _recorder(writer, ring, exp, lab, plan, opts)
         frame_every = max(1, round(rate / opts.fast_frame_hz)) if presenter is not None else 0
         flips: list[int] = []
         frame_ticks: list[int] = []
@@ -425,7 +436,7 @@ def _run_realtime(
                 return RunResult(None, plan, False, False, True, word, math.nan, math.nan, None)
         attrs = attrs | {f"rt_{k}": v for k, v in lp.realtime_report.items()}
         writer = RecordWriter(final, attrs, expected_ticks=spec.n_ticks)
-        rec = _recorder(writer, ring, exp, lab)
+        rec = _recorder(writer, ring, exp, lab, plan, opts)
         thread = RecorderThread(rec, 0.1)
         thread.start()
         stop_word = ""

@@ -16,6 +16,7 @@ import numpy as np
 
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats, timing_stats
+from app.markers.sink import RunMarkers
 from app.record.hdf5 import RecordWriter
 
 __all__ = ["Recorder"]
@@ -45,8 +46,11 @@ class Recorder:
         flush_interval_s: float = 0.5,
         steady_state_s: float = 30.0,
         on_fault: Callable[[float, str, str], None] | None = None,
+        markers: RunMarkers | None = None,
     ) -> None:
         self.on_fault = on_fault
+        #: sees every drained block (LSL markers, stamped from the rows' own times)
+        self.markers = markers
         self.writer = writer
         self.ring = ring
         self.measurement_s = measurement_s
@@ -84,6 +88,8 @@ class Recorder:
                 self.last_tick = rows[-1]
             if len(events):
                 self._write_events(events)
+            if self.markers is not None and (len(rows) or len(events)):
+                self.markers.on_drain(rows, events)
             now = time.monotonic()
             if now - self._last_flush >= self.flush_interval_s:
                 self.writer.flush()

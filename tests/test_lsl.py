@@ -1,0 +1,159 @@
+"""LSL markers and state stream, read back by a real inlet on this machine, against the record."""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+# liblsl reads its configuration once, when it first starts: limit discovery to this
+# machine and to a session id of our own, so that tests never see (or disturb) other
+# streams on the network or other developers' test runs
+_CFG = Path(os.environ.get("TMPDIR", "/tmp")) / f"trackexp-lsl-{uuid.uuid4().hex}.cfg"
+_CFG.write_text(
+    "[multicast]\nResolveScope = machine\n[log]\nlevel = -2\n"
+    f"[lab]\nSessionID = trackexp-test-{uuid.uuid4().hex}\nKnownPeers = {{127.0.0.1}}\n"
+)
+os.environ["LSLAPICFG"] = str(_CFG)
+
+import pylsl  # noqa: E402
+
+from app.config import ExperimentConfig, LabConfig, load_config  # noqa: E402
+from app.markers.lsl import STATE_CHANNELS, LslSink, measure_clock_offset  # noqa: E402
+from app.record.hdf5 import read_record  # noqa: E402
+from app.run.execute import RunOptions, execute_run  # noqa: E402
+from app.run.plan import RunPlan  # noqa: E402
+from tests.conftest import cli  # noqa: E402
+
+TOL_S = 0.002
+
+
+def _inlet(prop: str, value: str) -> pylsl.StreamInlet:
+    found = pylsl.resolve_byprop(prop, value, 1, 20.0)
+    assert found, f"no LSL stream with {prop}={value} on this machine"
+    inlet = pylsl.StreamInlet(found[0], max_buflen=120, recover=False)
+    inlet.open_stream(10.0)  # connected before anything is sent: nothing can be missed
+    return inlet
+
+
+def _pull_all(inlet: pylsl.StreamInlet, until: str | None, timeout: float) -> list:
+    out: list = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        sample, stamp = inlet.pull_sample(0.2)
+        if sample is None:
+            if until is None and out:
+                break
+            continue
+        out.append((sample, stamp))
+        if until is not None and str(sample[0]).startswith(until):
+            break
+    return out
+
+
+def test_lsl_clock_is_the_monotonic_clock() -> None:
+    offset, unc = measure_clock_offset()
+    # pylsl's local_clock is CLOCK_MONOTONIC on Linux: the offset is within the bracket
+    assert abs(offset) < 1e-4 and unc < 1e-4
+    a = time.monotonic_ns()
+    lsl = pylsl.local_clock()
+    b = time.monotonic_ns()
+    assert a * 1e-9 - 1e-4 <= lsl - offset <= b * 1e-9 + 1e-4
+
+
+def test_markers_are_stamped_with_the_records_instants(tmp_path: Path) -> None:
+    source = f"trackexp-test-{uuid.uuid4().hex}"
+    sink = LslSink(source, state_rate_hz=100.0)
+    markers = _inlet("source_id", source)
+    state = _inlet("source_id", f"{source}-state")
+    assert markers.info().type() == "Markers" and markers.info().name() == "trackexp"
+    assert markers.info().channel_format() == pylsl.cf_string
+    assert markers.info().nominal_srate() == pylsl.IRREGULAR_RATE
+    assert state.info().type() == "Tracking" and state.info().channel_count() == 6
+    exp = load_config(
+        ExperimentConfig, None, {"measurement_s": 5.0, "M_s": 1.0, "steady_state_s": 1.0}
+    )
+    lab = load_config(LabConfig, None, {"screen.mode": "none"})
+    plan = RunPlan("compensatory", 100.0, 1, 5.0, participant="7", seed=1)
+    res = execute_run(plan, exp, lab, tmp_path, RunOptions(markers=sink))
+    got = _pull_all(markers, "run_end", 30.0)
+    rows = _pull_all(state, None, 10.0)
+    state_data, state_stamps = state.pull_chunk(0.5, 100_000)
+    correction = markers.time_correction(5.0)  # the sender's clock into ours: ~0 here
+    markers.close_stream()
+    state.close_stream()
+    sink.close()
+
+    rec = read_record(res.path)
+    off = rec.attrs["lsl_clock_offset_s"]
+    assert abs(off) < 1e-4 and rec.attrs["lsl_source_id"] == source
+    assert rec.attrs["lsl_markers_sent"] == len(got)
+    kinds = [s[0].split(" ", 1)[0] for s, _ in got]
+    assert kinds[:2] == ["run_start", "measurement_start"] and kinds[-1] == "run_end"
+    assert "press" in kinds, "the simulated pilot presses in a G = 100 run"
+    for s, _ in got:
+        assert "case=C12F2" in s[0] and "realization=1" in s[0] and "participant=7" in s[0]
+    # what the record says each marker's instant was, on the record's monotonic clock
+    deadline = rec["timing/deadline_ns"]
+    expected = {
+        "run_start": [deadline[0]],
+        "measurement_start": [deadline[np.flatnonzero(rec["t"] >= 0)[0]]],
+        "press": list(rec["events/button_press_recv_ns"]),
+        "release": list(rec["events/button_release_recv_ns"]),
+        "run_end": [deadline[-1]],
+        # a fault's instant from its measurement-clock time (t = 0 at deadline 0 + run-in)
+        "fault": list(deadline[0] + (rec["faults/t"] + plan.run_in_s) * 1e9),
+    }
+    errors = []
+    for kind, want in expected.items():
+        stamps = [stamp for (s, stamp), k in zip(got, kinds, strict=True) if k == kind]
+        assert len(stamps) == len(want), kind
+        for stamp, mono_ns in zip(stamps, want, strict=True):
+            # the inlet's stamp, corrected into this machine's LSL clock (0 on one machine)
+            errors.append(stamp + correction - (mono_ns * 1e-9 + off))
+    err = np.abs(np.array(errors))
+    print(
+        f"LSL marker minus record: median {np.median(err) * 1e3:.4f} ms, "
+        f"max {err.max() * 1e3:.4f} ms over {len(err)} markers ({', '.join(kinds)}); "
+        f"clock offset {off * 1e6:.2f} us, inlet time correction {correction * 1e6:.2f} us"
+    )
+    assert err.max() < TOL_S
+    # the state stream: one sample per tick, stamped at the tick's deadline
+    data = [r[0] for r in rows] + list(state_data)
+    stamps = np.array([r[1] for r in rows] + list(state_stamps))
+    assert [c[0] for c in STATE_CHANNELS] == ["t", "f_t", "u", "y", "e", "button"]
+    assert len(data) == len(rec["t"])
+    arr = np.array(data)
+    np.testing.assert_allclose(arr[:, 0], rec["t"])
+    np.testing.assert_allclose(arr[:, 4], rec["e"])
+    np.testing.assert_array_equal(arr[:, 5], rec["button"])
+    assert np.max(np.abs(stamps - (deadline * 1e-9 + off))) < TOL_S
+
+
+def test_lsl_refuses_fast_runs(tmp_path: Path) -> None:
+    p = cli(
+        "run", "--display", "pursuit", "--G", "0", "--realization", "1", "--run-in", "5",
+        "--screen", "none", "--fast", "--lsl", "--out", str(tmp_path), check=False,
+    )  # fmt: skip
+    assert p.returncode == 2
+    assert "--lsl with --fast" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
+
+
+def test_session_start_marker(tmp_path: Path) -> None:
+    from app.markers.options import session_start
+
+    source = f"trackexp-test-{uuid.uuid4().hex}"
+    sink = LslSink(source)
+    inlet = _inlet("source_id", source)
+    before = time.monotonic_ns()
+    session_start(sink, session="demo-P03", participant=3, kind="session")
+    after = time.monotonic_ns()
+    ((sample, stamp),) = _pull_all(inlet, "session_start", 10.0)
+    inlet.close_stream()
+    sink.close()
+    assert sample[0] == "session_start session=demo-P03 participant=3 kind=session"
+    assert before * 1e-9 + sink.offset_s <= stamp <= after * 1e-9 + sink.offset_s
