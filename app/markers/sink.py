@@ -103,17 +103,17 @@ class RunMarkers:
                     out.append((int(deadline[idx[0]]), "measurement_start", ""))
             self.last_deadline_ns = int(deadline[-1])
         for ev in events:
-            kind = int(ev["kind"])
+            ev_kind = int(ev["kind"])
             t = f"t={float(ev['t']):.6f}"
-            if kind == EV_PRESS:
+            if ev_kind == EV_PRESS:
                 out.append((int(ev["recv_ns"]), "press", t))
-            elif kind == EV_RELEASE:
+            elif ev_kind == EV_RELEASE:
                 out.append((int(ev["recv_ns"]), "release", t))
-            elif kind == EV_FAULT:
+            elif ev_kind == EV_FAULT:
                 fault = bytes(ev["fault"]).decode("utf-8", "replace")
                 out.append((int(ev["recv_ns"]), "fault", f"{t} kind={fault}"))
-        for mono_ns, kind, extra in sorted(out, key=lambda x: x[0]):
-            self._send(kind, mono_ns, extra)
+        for mono_ns, name, extra in sorted(out, key=lambda x: x[0]):
+            self._send(name, mono_ns, extra)
         if len(rows):
             self.sink.state(rows)
 
