@@ -28,6 +28,7 @@ from app.record.layout import (
     SCHEMA_VERSION,
     STRING_DATASETS,
     TICK_DATASETS,
+    dataset_info,
 )
 
 __all__ = [
@@ -157,6 +158,14 @@ def read_record(path: str | os.PathLike[str], datasets: Sequence[str] | None = N
     return RunRecord(path=p, attrs=attrs, data=data)
 
 
+def _describe(ds: h5py.Dataset, name: str) -> None:
+    """``units`` and ``description`` attributes from the layout (MATLAB and pandas users read
+    them with h5readatt / h5py; set before SWMR starts, which freezes attributes)."""
+    units, description = dataset_info(name)
+    ds.attrs["units"] = units
+    ds.attrs["description"] = description
+
+
 def _attr_value(value: Any) -> Any:
     if value is None:
         return ""
@@ -209,9 +218,10 @@ def write_record(
                 data = {**data, name: []}
         for name, values in data.items():
             if name in STRING_DATASETS:
-                f.create_dataset(name, data=np.asarray(list(values), dtype=object), dtype=_STR)
+                ds = f.create_dataset(name, data=np.asarray(list(values), dtype=object), dtype=_STR)
             else:
-                f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+                ds = f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+            _describe(ds, name)
     os.replace(partial, final)
     return final
 
@@ -296,6 +306,8 @@ class RecordWriter:
             self._ds[name] = self._f.create_dataset(
                 name, shape=(0,), maxshape=(None,), chunks=(64,), dtype=_STR
             )
+        for name, ds in self._ds.items():
+            _describe(ds, name)
         self._f.swmr_mode = True
         self._f.flush()
         os.replace(creating, self.partial)
