@@ -29,6 +29,9 @@ SUBCOMMANDS: tuple[str, ...] = (
     "analyze",
     "margins",
     "timing_check",
+    "export",
+    "datadict",
+    "config",
 )
 
 
