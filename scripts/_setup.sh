@@ -14,8 +14,13 @@ if [ ! -x .venv/bin/python ]; then
 fi
 STAMP=.venv/.trackexp-installed
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-  .venv/bin/python -m pip install --quiet --upgrade pip >&2
-  .venv/bin/python -m pip install --quiet -e ".[test]" >&2
+  # pip's and setuptools' warnings go to a log, shown only when the install fails
+  if ! { .venv/bin/python -m pip install --quiet --upgrade pip &&
+         .venv/bin/python -m pip install --quiet -e ".[test]"; } >.venv/install.log 2>&1; then
+    cat .venv/install.log >&2
+    echo "installing the dependencies failed (log: .venv/install.log)" >&2
+    exit 1
+  fi
   touch "$STAMP"
 fi
 export SDL_VIDEODRIVER="${SDL_VIDEODRIVER:-dummy}"

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from app import __version__
 from app.errors import UserError
 from hardware.device import DeviceError
+
+# pygame prints a banner on import unless told not to; trackexp's output is its own
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 SUBCOMMANDS: tuple[str, ...] = (
     "run",

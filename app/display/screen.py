@@ -195,8 +195,9 @@ class Screen:
                 pygame.display.quit()
                 raise UserError(
                     f"monitor {monitor} runs at {desk[0]}x{desk[1]} but the lab geometry says "
-                    f"{size[0]}x{size[1]}; set screen_w/screen_h (and px_per_deg) to the "
-                    "monitor's resolution"
+                    f"{size[0]}x{size[1]}; set screen.width_px / screen.height_px in the lab file "
+                    "(and the scale: screen.px_per_deg, or screen.width_mm + screen.mm_per_deg) "
+                    "to the monitor's resolution"
                 )
             # SCALED at the desktop's own size is a 1:1 copy; it selects SDL's renderer
             # path, on which vsync is most widely honoured, and desktop (borderless)

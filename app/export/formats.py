@@ -130,7 +130,7 @@ def runs_table(records: Sequence[RunRecord], root: Path | None = None) -> list[d
         keys.extend(k for k in rec.attrs if k not in keys and k not in _NOT_IN_RUNS)
     rows = []
     for rec in records:
-        row = {"record": _relative(rec.path, root)}
+        row: dict[str, Any] = {"record": _relative(rec.path, root)}
         for k in keys:
             row[k] = rec.attrs.get(k, None)
         rows.append(row)

@@ -1,0 +1,60 @@
+# trackexp lab file: what differs between rigs. Every key is shown with its default;
+# delete what you do not change. Use it with --lab examples/lab.yaml (any command that runs
+# the experiment), and check what a command will use with
+#   trackexp config show --lab examples/lab.yaml
+# A misspelt key or a value out of range is refused with the file, key and what was expected.
+
+name: default               # a name for this rig, stored in every record's config_yaml
+
+loop:
+  rate_hz: 100              # loop rate, Hz (10..1000); the seed's simulations used 100 Hz
+  spin_margin_us: 1500      # sleep until this long before each deadline, then spin, us
+  max_catchup_ticks: 3      # a tick later than this many periods is counted as missed
+  flush_interval_s: 0.5     # the record is flushed at least this often, s (<= 1: a crash loses less)
+
+screen:
+  mode: offscreen           # offscreen (SDL dummy), window, fullscreen or none
+  monitor: 0                # monitor index for window / fullscreen
+  vsync: true               # wait for the vertical blank when flipping
+  width_px: 1920            # screen resolution, px (fullscreen: must be the monitor's)
+  height_px: 1080
+  # scale, degrees to pixels: px_per_deg, OR width_mm together with mm_per_deg;
+  # neither: 80 px/deg
+  px_per_deg: null          # px per degree of the signals
+  width_mm: null            # visible width of the screen, mm
+  mm_per_deg: null          # mm on the screen per degree of the signals
+  target_size_px: 64        # white target square, px (larger than the follower)
+  follower_size_px: 40      # green follower square, px
+  target_color: [255, 255, 255]   # RGB 0..255
+  follower_color: [0, 200, 0]
+  background: [20, 20, 20]
+  sign: 1                   # +1: stick to the right moves the green square right; -1: reversed
+  refresh_hz: 60.0          # nominal refresh when the driver reports none (offscreen), Hz
+  score_hold_s: 2.0         # the score stays up this long after a run in auto mode, s
+
+stick:
+  source: sim               # sim (simulated pilot) or can (the lab's side-sticks)
+  sim_via_can: true         # the simulated stick's frames travel the CAN decode path
+  device_rate_hz: 100.0     # the stick's send rate, Hz
+  stale_periods: 5          # silent for more than this many device periods: a stale fault
+  stale_value: neutral      # input while stale: neutral (0) or hold (last valid value)
+  can:
+    profile: j1939-bjm1     # j1939-bjm1, lab, or a YAML mapping file for a user DBC
+    interface: virtual      # python-can interface: socketcan, pcan, kvaser, vector, virtual ...
+    channel: trackexp       # python-can channel, e.g. can0, PCAN_USBBUS1
+    bitrate: null           # bit rate, e.g. 250000 (null: the interface's default)
+    stick_sa: 51            # J1939 source address of the right (control) stick, 0x33
+    button_sa: 52           # J1939 source address of the left (button) stick, 0x34
+
+realtime:                   # opt-in settings of the loop process; each reports whether it applied
+  sched_fifo: false         # SCHED_FIFO real-time scheduling (needs CAP_SYS_NICE or rtprio)
+  fifo_priority: 50         # its priority, 1..99
+  cpu_affinity: []          # CPUs the loop process may run on, e.g. [3]
+  cpu_dma_latency: false    # hold /dev/cpu_dma_latency at 0 (no deep C-states)
+  lock_memory: false        # mlockall the loop process
+
+timing_limits:              # pass/fail limits of trackexp timing-check
+  p99_lateness_us: 1000.0   # 99th percentile of tick lateness, us
+  max_lateness_ms: 20.0     # worst tick lateness, ms
+  max_missed_ticks: 0       # ticks not served in real time
+  max_dropped_frames_pct: 1.0   # dropped display frames, % of the frames
