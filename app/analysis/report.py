@@ -15,6 +15,7 @@ import numpy as np
 
 from app.analysis.definitions import Definitions
 from app.analysis.detection import derivative
+from app.analysis.pooling import common_root, pooling_problems
 from app.analysis.runs import (
     RunAnalysis,
     analyse_records,
@@ -25,6 +26,8 @@ from app.analysis.runs import (
 )
 from app.analysis.summary import (
     LAG_COLUMNS,
+    RMSE_COLUMNS,
+    RMSE_DISPLAY_COLUMNS,
     SEED_DETECTION_LAG_MEAN,
     SEED_MODEL_TRIGGER_LAG_MEAN,
     SEED_RMSE_MEAN,
@@ -32,8 +35,10 @@ from app.analysis.summary import (
     SEED_STEADY_VAR_MEAN,
     SEED_TABLE9,
     SUMMARY_COLUMNS,
+    VARIANCE_COLUMNS,
     exclusion_counts,
     lag_stats,
+    rmse_display_table,
     rmse_table,
     table9,
     variance_table,
@@ -84,6 +89,8 @@ def analyze(
     *,
     plots: bool = True,
     definitions_source: str = "",
+    check_pooling: bool = True,
+    root: Path | None = None,
 ) -> AnalysisOutput:
     """Analyse records and write the report directory.
 
@@ -98,6 +105,12 @@ def analyze(
         Write the PNG figures.
     definitions_source : str
         Where the definitions came from, for the report.
+    check_pooling : bool
+        Refuse records of more than one experiment configuration, or of more than one
+        session of a participant (`app.analysis.pooling`); False: the caller has split them.
+    root : Path, optional
+        runs.csv names records relative to this folder (default: the common folder of the
+        directories in ``paths``).
 
     Returns
     -------
@@ -113,7 +126,12 @@ def analyze(
     if not records:
         where = ", ".join(str(p) for p in paths)
         raise UserError(f"{where}: no run records (*.h5) found")
-    analyses = analyse_records(records, definitions)
+    if check_pooling and (problems := pooling_problems(records)):
+        raise UserError(
+            "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
+            "the report by configuration and session"
+        )
+    analyses = analyse_records(records, definitions, root or common_root(paths))
     rows = [an.row for an in analyses]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -128,13 +146,11 @@ def analyze(
     best = best_n(sweep)
     files["best_n"] = write_csv(out / "best_n.csv", SWEEP_COLUMNS, best)
     rmse = rmse_table(rows)
-    files["rmse"] = write_csv(
-        out / "rmse.csv", ("display", "participant", "runs", "rmse_mean_deg"), rmse
-    )
+    files["rmse"] = write_csv(out / "rmse.csv", RMSE_COLUMNS, rmse)
+    rmse_display = rmse_display_table(rmse)
+    files["rmse_display"] = write_csv(out / "rmse_display.csv", RMSE_DISPLAY_COLUMNS, rmse_display)
     variances = variance_table(rows)
-    files["variances"] = write_csv(
-        out / "variances.csv", ("display", "G", "runs", "var_e", "var_de"), variances
-    )
+    files["variances"] = write_csv(out / "variances.csv", VARIANCE_COLUMNS, variances)
     counts = exclusion_counts(rows, len(partials))
     figures: dict[str, Path] = {}
     if plots:
@@ -151,6 +167,7 @@ def analyze(
         lags=lags,
         best=best,
         rmse=rmse,
+        rmse_display=rmse_display,
         variances=variances,
         figures=figures,
     )
@@ -188,7 +205,7 @@ def _write_figures(
     }
     example = _example_run(analyses)
     if example is not None and example.detection is not None:
-        rec = read_record(example.row["record"])
+        rec = read_record(example.path)
         t = np.asarray(rec["t"], dtype=float)
         e = np.asarray(rec["e"], dtype=float)
         de = derivative(e, float(rec.attrs["rate_hz"]), d.de_method, d.de_first)
@@ -290,6 +307,7 @@ def write_report(
     best: Sequence[dict[str, Any]],
     rmse: Sequence[dict[str, Any]],
     variances: Sequence[dict[str, Any]],
+    rmse_display: Sequence[dict[str, Any]] = (),
     figures: dict[str, Path],
 ) -> Path:
     """Write report.md from the computed tables."""
@@ -325,6 +343,7 @@ def write_report(
                 "incomplete",
                 "invalid",
                 "no data",
+                "repeated (session.json)",
                 "superseded (repeated run)",
                 "*.h5.partial seen (not read)",
             ],
@@ -339,6 +358,7 @@ def write_report(
                         "incomplete",
                         "invalid",
                         "no_data",
+                        "repeated",
                         "superseded",
                         "partial_files",
                     )
@@ -347,8 +367,9 @@ def write_report(
         )
     )
     add(
-        "\nExcluded runs (training, incomplete, invalid, without samples, or an earlier record "
-        "of a run the session repeated) are listed in runs.csv (`included = false`, "
+        "\nExcluded runs (training, incomplete, invalid, without samples, an attempt that the "
+        "session's manifest marks `repeated` because the experimenter ran it again, or an "
+        "earlier record of a run the session repeated) are listed in runs.csv (`included = false`, "
         "`excluded_reason`) and enter no statistic. A run can have several reasons.\n"
     )
     if partials:
@@ -423,13 +444,14 @@ def write_report(
                     f"{seed:.2f}",
                 ]
             )
-    rm = {(r["display"], r["participant"]): r for r in rmse}
+    rm = {r["display"]: r for r in rmse_display}
     for display, seed in SEED_RMSE_MEAN.items():
-        ours = rm.get((display, "mean"), {}).get("rmse_mean_deg", math.nan)
+        ours = rm.get(display, {}).get("rmse_mean_deg", math.nan)
         comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{seed:.2f}"])
-    va = {(r["display"], r["G"]): r for r in variances}
+    va = {(r["display"], r["window"], r["G"]): r for r in variances if r["window"] == "roi"}
+    steady = {r["display"]: r for r in variances if r["window"] == "steady"}
     for display, (se, sde) in SEED_STEADY_VAR_MEAN.items():
-        v = va.get((display, "steady"), {})
+        v = steady.get(display, {})
         comp.append(
             [
                 f"steady-state var e / de, {display}",
@@ -439,7 +461,7 @@ def write_report(
         )
     for display in ("compensatory", "pursuit"):
         for G, (se, sde) in SEED_ROI_VAR_MEAN[display].items():
-            v = va.get((display, G), {})
+            v = va.get((display, "roi", G), {})
             comp.append(
                 [
                     f"ROI var e / de, {display}, G = {G:g}",

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -27,12 +28,15 @@ from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
 __all__ = [
     "RUN_COLUMNS",
     "RunAnalysis",
+    "RunRow",
     "analyse_record",
     "analyse_records",
     "find_records",
     "first_press",
     "format_cell",
+    "mark_blocks",
     "mark_exclusions",
+    "repeated_files",
     "sweep_values",
     "write_csv",
     "write_runs_csv",
@@ -63,6 +67,9 @@ RUN_COLUMNS: tuple[str, ...] = (
     "included",
     "excluded_reason",
     "session",
+    "session_order",
+    "block",
+    "attempt",
     "run_index",
     "M_s",
     "rate_hz",
@@ -75,24 +82,101 @@ RUN_COLUMNS: tuple[str, ...] = (
 )
 
 
+def _nan() -> float:
+    return math.nan
+
+
+@dataclass
+class RunRow:
+    """One row of runs.csv: an analysed run, a field per column (`RUN_COLUMNS`).
+
+    NaN is an empty cell. ``included`` and ``excluded_reason`` are filled by
+    `mark_exclusions`, ``block`` by `analyse_records`. Columns are also read by name,
+    ``row["G"]`` (why: the tables are built from column names).
+    """
+
+    record: str
+    participant: str
+    display: str
+    case: str
+    G: float
+    realization: int
+    run_in_s: float
+    training: bool
+    complete: bool
+    valid: bool
+    M_s: float
+    rate_hz: float
+    session: str = ""
+    session_order: int = 0
+    block: int = 0
+    attempt: int = 0
+    run_index: int = 0
+    rmse_deg: float = field(default_factory=_nan)
+    rmse_ss_deg: float = field(default_factory=_nan)
+    sigma_e: float = field(default_factory=_nan)
+    sigma_de: float = field(default_factory=_nan)
+    press_t: float = field(default_factory=_nan)
+    n_presses: int = 0
+    detection_lag_s: float = field(default_factory=_nan)
+    subject_category: str = ""
+    e_trigger_t: float = field(default_factory=_nan)
+    e_trigger_lag_s: float = field(default_factory=_nan)
+    e_category: str = ""
+    de_trigger_t: float = field(default_factory=_nan)
+    de_trigger_lag_s: float = field(default_factory=_nan)
+    de_category: str = ""
+    combined_trigger_t: float = field(default_factory=_nan)
+    combined_trigger_lag_s: float = field(default_factory=_nan)
+    combined_category: str = ""
+    roi_var_e: float = field(default_factory=_nan)
+    roi_var_de: float = field(default_factory=_nan)
+    roi_start_t: float = field(default_factory=_nan)
+    roi_end_t: float = field(default_factory=_nan)
+    included: bool = False
+    excluded_reason: str = ""
+    invalid_reason: str = ""
+    start_time_utc: str = ""
+
+    def __getitem__(self, column: str) -> Any:
+        return getattr(self, column)
+
+    def __setitem__(self, column: str, value: Any) -> None:
+        if column not in _ROW_FIELDS:
+            raise KeyError(column)
+        setattr(self, column, value)
+
+    def get(self, column: str, default: Any = None) -> Any:
+        return getattr(self, column, default)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row as ``{column: value}`` in `RUN_COLUMNS` order."""
+        return {c: getattr(self, c) for c in RUN_COLUMNS}
+
+
+_ROW_FIELDS = frozenset(f.name for f in fields(RunRow))
+assert _ROW_FIELDS == set(RUN_COLUMNS), "RunRow and RUN_COLUMNS name the same columns"
+
+
 @dataclass(frozen=True)
 class RunAnalysis:
     """One analysed run.
 
     Attributes
     ----------
-    row : dict
-        The runs.csv row (NaN for an empty cell); ``included`` and ``excluded_reason``
-        are filled by `mark_exclusions`.
+    row : RunRow
+        The runs.csv row.
     detection : RunDetection or None
         None when the record holds no samples.
     sweep_t : dict
         Signal (``"e"``, ``"de"``) -> first-crossing time per sweep value of n (NaN: none).
     """
 
-    row: dict[str, Any]
+    row: RunRow
     detection: RunDetection | None
     sweep_t: dict[str, np.ndarray]
+    #: the record's file (``row.record`` is relative to the analysed folder)
+    path: Path = Path()
 
 
 def sweep_values(definitions: Definitions) -> np.ndarray:
@@ -144,8 +228,22 @@ def first_press(rec: RunRecord) -> tuple[float, int]:
     return float(presses.min()), int(presses.size)
 
 
+def _relative(path: Path, root: Path | None) -> str:
+    """A record's path relative to the analysed folder (why: runs.csv stays valid when the
+    data are moved or shared); absolute when it lies elsewhere."""
+    if root is not None:
+        try:
+            return str(path.resolve().relative_to(root.resolve()))
+        except ValueError:
+            pass
+    return str(path)
+
+
 def analyse_record(
-    rec: RunRecord, definitions: Definitions, n_values: np.ndarray | None = None
+    rec: RunRecord,
+    definitions: Definitions,
+    n_values: np.ndarray | None = None,
+    root: Path | None = None,
 ) -> RunAnalysis:
     """Analyse one record: the runs.csv row and the sweep's first-crossing times.
 
@@ -156,6 +254,8 @@ def analyse_record(
     definitions : Definitions
     n_values : ndarray, optional
         Sweep values of n (default: `sweep_values`).
+    root : Path, optional
+        ``record`` is relative to this folder when the record lies under it.
     """
     a = rec.attrs
     d = definitions
@@ -164,9 +264,8 @@ def analyse_record(
     press_t, n_presses = first_press(rec)
     G = float(a["G"])
     rate = float(a["rate_hz"])
-    row: dict[str, Any] = {c: math.nan for c in RUN_COLUMNS}
-    row.update(
-        record=str(rec.path),
+    row = RunRow(
+        record=_relative(rec.path, root),
         participant=str(a["participant"]),
         display=str(a["display"]),
         case=str(a["case"]),
@@ -178,6 +277,8 @@ def analyse_record(
         valid=bool(a["valid"]),
         press_t=press_t,
         session=str(a.get("session", "")),
+        session_order=int(a.get("session_order", 0)),
+        attempt=int(a.get("attempt", 0)),
         run_index=int(a.get("run_index", 0)),
         M_s=float(a["M_s"]),
         rate_hz=rate,
@@ -185,29 +286,25 @@ def analyse_record(
         n_presses=n_presses,
         invalid_reason=str(a.get("invalid_reason", "")),
         start_time_utc=str(a.get("start_time_utc", "")),
-        subject_category="",
-        included=False,
-        excluded_reason="",
-        **{f"{m}_category": "" for m in MODELS},
     )
     t = np.asarray(rec.data.get("t", np.empty(0)), dtype=float)
     e = np.asarray(rec.data.get("e", np.empty(0)), dtype=float)
     nan_sweep = np.full(n_values.shape, np.nan)
     if t.size < 2 or t.size != e.size:
-        return RunAnalysis(row=row, detection=None, sweep_t={"e": nan_sweep, "de": nan_sweep})
+        return RunAnalysis(
+            row=row, detection=None, sweep_t={"e": nan_sweep, "de": nan_sweep}, path=rec.path
+        )
     de = derivative(e, rate, d.de_method, d.de_first)
-    det = detect_run(t, e, rate_hz=rate, M_s=row["M_s"], G=G, press_t=press_t, definitions=d, de=de)
-    row.update(
-        rmse_ss_deg=det.rmse_ss_deg,
-        sigma_e=det.sigma_e,
-        sigma_de=det.sigma_de,
-        detection_lag_s=det.detection_lag_s,
-        subject_category=det.subject_category,
-        roi_var_e=det.roi_var_e,
-        roi_var_de=det.roi_var_de,
-        roi_start_t=det.roi[0] if det.roi else math.nan,
-        roi_end_t=det.roi[1] if det.roi else math.nan,
-    )
+    det = detect_run(t, e, rate_hz=rate, M_s=row.M_s, G=G, press_t=press_t, definitions=d, de=de)
+    row.rmse_ss_deg = det.rmse_ss_deg
+    row.sigma_e = det.sigma_e
+    row.sigma_de = det.sigma_de
+    row.detection_lag_s = det.detection_lag_s
+    row.subject_category = det.subject_category
+    row.roi_var_e = det.roi_var_e
+    row.roi_var_de = det.roi_var_de
+    row.roi_start_t = det.roi[0] if det.roi else math.nan
+    row.roi_end_t = det.roi[1] if det.roi else math.nan
     for m in MODELS:
         row[f"{m}_trigger_t"] = det.trigger_t[m]
         row[f"{m}_trigger_lag_s"] = det.trigger_lag_s[m]
@@ -216,48 +313,97 @@ def analyse_record(
         "e": first_crossing_times(t, e, n_values * det.sigma_e, d.scan_start_s),
         "de": first_crossing_times(t, de, n_values * det.sigma_de, d.scan_start_s),
     }
-    return RunAnalysis(row=row, detection=det, sweep_t=sweep_t)
+    return RunAnalysis(row=row, detection=det, sweep_t=sweep_t, path=rec.path)
 
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+#: the session manifest's name and the attempt status of a run the session repeated
+#: (app.session.manifest; read here as the plain JSON it is, so the analysis needs no session code)
+MANIFEST_NAME = "session.json"
+REPEATED_STATUS = "repeated"
+
+
+def repeated_files(folder: Path) -> frozenset[str]:
+    """Record files that the folder's ``session.json`` marks ``repeated`` (none without one)."""
+    path = folder / MANIFEST_NAME
+    if not path.is_file():
+        return frozenset()
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable session manifest ({exc})") from None
+    out = set()
+    for entry in data.get("runs", []) if isinstance(data, dict) else []:
+        for att in entry.get("attempts", []) if isinstance(entry, dict) else []:
+            if isinstance(att, dict) and att.get("status") == REPEATED_STATUS:
+                out.add(str(att.get("file", "")))
+    return frozenset(out)
+
+
 def mark_exclusions(analyses: Sequence[RunAnalysis], definitions: Definitions) -> None:
     """Fill ``included`` and ``excluded_reason`` of every row (in place).
 
-    Reasons, ``;``-separated: ``training``, ``incomplete``, ``invalid``, ``no_data`` and
-    ``superseded`` (an earlier record of a run that the session repeated; only with
-    ``drop_repeated_runs``).
+    Reasons, ``;``-separated: ``training``, ``incomplete``, ``invalid``, ``no_data``,
+    ``repeated`` (the session's manifest marks the attempt repeated: the experimenter ran
+    it again) and ``superseded`` (an earlier record of a run that the session repeated;
+    only with ``drop_repeated_runs``).
     """
+    repeated: dict[Path, frozenset[str]] = {}
     for an in analyses:
         r = an.row
+        folder = an.path.parent
+        if folder not in repeated:
+            repeated[folder] = repeated_files(folder)
         reasons = []
-        if r["training"]:
+        if r.training:
             reasons.append("training")
-        if not r["complete"]:
+        if not r.complete:
             reasons.append("incomplete")
-        if not r["valid"]:
+        if not r.valid:
             reasons.append("invalid")
         if an.detection is None:
             reasons.append("no_data")
-        r["excluded_reason"] = ";".join(reasons)
+        if an.path.name in repeated[folder]:
+            reasons.append("repeated")
+        r.excluded_reason = ";".join(reasons)
     if definitions.drop_repeated_runs:
         latest: dict[tuple[str, str, str, int], RunAnalysis] = {}
         for an in analyses:
             r = an.row
-            if r["excluded_reason"] or r["run_index"] <= 0:
+            if r.excluded_reason or r.run_index <= 0:
                 continue
-            key = (r["session"], r["participant"], r["display"], r["run_index"])
+            key = (r.session, r.participant, r.display, r.run_index)
             kept = latest.get(key)
-            if kept is None or r["start_time_utc"] >= kept.row["start_time_utc"]:
+            if kept is None or r.start_time_utc >= kept.row.start_time_utc:
                 if kept is not None:
-                    kept.row["excluded_reason"] = "superseded"
+                    kept.row.excluded_reason = "superseded"
                 latest[key] = an
             else:
-                r["excluded_reason"] = "superseded"
+                r.excluded_reason = "superseded"
     for an in analyses:
-        an.row["included"] = an.row["excluded_reason"] == ""
+        an.row.included = an.row.excluded_reason == ""
+
+
+def mark_blocks(analyses: Sequence[RunAnalysis]) -> None:
+    """``block``: 1 for the display a session did first, 2 for the next (0 outside one).
+
+    From the records' ``session_order``: the display block whose runs come first in the
+    session is block 1 (the seed's counterbalanced order).
+    """
+    first: dict[tuple[str, str], dict[str, int]] = {}
+    for an in analyses:
+        r = an.row
+        if r.session and r.session_order > 0 and not r.training:
+            d = first.setdefault((r.participant, r.session), {})
+            d[r.display] = min(d.get(r.display, r.session_order), r.session_order)
+    for an in analyses:
+        r = an.row
+        d = first.get((r.participant, r.session))
+        if d and r.display in d:
+            r.block = 1 + sorted(d.values()).index(d[r.display])
 
 
 #: the only datasets the per-run analysis reads (reading is most of its time)
@@ -265,15 +411,21 @@ ANALYSIS_DATASETS = ("t", "e", "events/button_press_t")
 
 
 def analyse_records(
-    records: Iterable[RunRecord | str | os.PathLike[str]], definitions: Definitions
+    records: Iterable[RunRecord | str | os.PathLike[str]],
+    definitions: Definitions,
+    root: Path | None = None,
 ) -> list[RunAnalysis]:
-    """Analyse records (objects or paths) and mark the exclusions."""
+    """Analyse records (objects or paths), mark the exclusions and the display blocks.
+
+    ``root``: the ``record`` column is relative to this folder (when under it).
+    """
     n_values = sweep_values(definitions)
     out = []
     for item in records:
         rec = item if isinstance(item, RunRecord) else read_record(item, ANALYSIS_DATASETS)
-        out.append(analyse_record(rec, definitions, n_values))
+        out.append(analyse_record(rec, definitions, n_values, root))
     mark_exclusions(out, definitions)
+    mark_blocks(out)
     return out
 
 
@@ -301,4 +453,4 @@ def write_csv(path: Path, columns: Sequence[str], rows: Iterable[dict[str, Any]]
 
 def write_runs_csv(analyses: Sequence[RunAnalysis], path: Path) -> Path:
     """Write runs.csv (columns `RUN_COLUMNS`)."""
-    return write_csv(path, RUN_COLUMNS, (an.row for an in analyses))
+    return write_csv(path, RUN_COLUMNS, (an.row.as_dict() for an in analyses))

@@ -19,6 +19,8 @@ __all__ = [
     "DISPLAYS",
     "LAG_COLUMNS",
     "LAG_QUANTITIES",
+    "RMSE_COLUMNS",
+    "RMSE_DISPLAY_COLUMNS",
     "SEED_DETECTION_LAG_MEAN",
     "SEED_MODEL_TRIGGER_LAG_MEAN",
     "SEED_RMSE_MEAN",
@@ -26,9 +28,11 @@ __all__ = [
     "SEED_STEADY_VAR_MEAN",
     "SEED_TABLE9",
     "SUMMARY_COLUMNS",
+    "VARIANCE_COLUMNS",
     "exclusion_counts",
     "included_rows",
     "lag_stats",
+    "rmse_display_table",
     "rmse_table",
     "stats",
     "table9",
@@ -101,7 +105,7 @@ LAG_QUANTITIES: dict[str, tuple[str, tuple[str, ...]]] = {
 LAG_COLUMNS = ("display", "G", "quantity", "n", "mean", "std", "min", "q1", "median", "q3", "max")
 
 
-def included_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def included_rows(rows: Sequence[Any]) -> list[Any]:
     """The rows that enter the statistics."""
     return [r for r in rows if r["included"]]
 
@@ -110,7 +114,7 @@ def _display_key(display: str) -> tuple[int, str]:
     return (DISPLAYS.index(display), display) if display in DISPLAYS else (len(DISPLAYS), display)
 
 
-def _counts(rows: Sequence[dict[str, Any]], column: str) -> dict[str, int]:
+def _counts(rows: Sequence[Any], column: str) -> dict[str, int]:
     out = {"TP": 0, "TN": 0, "FP": 0, "FN": 0}
     for r in rows:
         if r[column] in out:
@@ -119,7 +123,7 @@ def _counts(rows: Sequence[dict[str, Any]], column: str) -> dict[str, int]:
 
 
 def _summary_row(
-    display: str, condition: str, case: str, G: float, rows: Sequence[dict[str, Any]]
+    display: str, condition: str, case: str, G: float, rows: Sequence[Any]
 ) -> dict[str, Any]:
     out: dict[str, Any] = {
         "display": display,
@@ -139,7 +143,7 @@ def _summary_row(
     return out
 
 
-def table9(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def table9(rows: Sequence[Any]) -> list[dict[str, Any]]:
     """The seed's Table 9 form: accuracy with TP/TN/FP/FN per display and case.
 
     Accuracy is pooled, ``(TP + TN) / runs``; with the same number of runs per participant
@@ -179,7 +183,7 @@ def stats(values: Sequence[float]) -> dict[str, float]:
     }
 
 
-def lag_stats(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def lag_stats(rows: Sequence[Any]) -> list[dict[str, Any]]:
     """Detection-lag and model-trigger-lag statistics per display and G.
 
     Only TP runs enter a lag (the seed's Fig. 18 and 20): the participant's TP for the
@@ -201,13 +205,18 @@ def lag_stats(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def rmse_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean steady-state RMSE per participant and display (seed Fig. 15), then per display
-    the mean over participants (``participant = "mean"``)."""
+#: columns of rmse.csv (one row per display and participant) and rmse_display.csv
+RMSE_COLUMNS = ("display", "participant", "runs", "rmse_mean_deg", "rmse_std_deg")
+RMSE_DISPLAY_COLUMNS = ("display", "participants", "runs", "rmse_mean_deg", "seed_rmse_mean_deg")
+#: columns of variances.csv: window "steady" (all runs, G empty) or "roi" (DYN12 runs per G)
+VARIANCE_COLUMNS = ("display", "window", "G", "runs", "var_e", "var_de")
+
+
+def rmse_table(rows: Sequence[Any]) -> list[dict[str, Any]]:
+    """Steady-state RMSE per participant and display (seed Fig. 15): one row each, tidy."""
     inc = included_rows(rows)
     out: list[dict[str, Any]] = []
     for display in sorted({r["display"] for r in inc}, key=_display_key):
-        means = []
         for p in sorted({r["participant"] for r in inc if r["display"] == display}):
             s = stats(
                 [
@@ -216,24 +225,38 @@ def rmse_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     if r["display"] == display and r["participant"] == p
                 ]
             )
-            means.append(s["mean"])
             out.append(
-                {"display": display, "participant": p, "runs": s["n"], "rmse_mean_deg": s["mean"]}
+                {
+                    "display": display,
+                    "participant": p,
+                    "runs": s["n"],
+                    "rmse_mean_deg": s["mean"],
+                    "rmse_std_deg": s["std"],
+                }
             )
+    return out
+
+
+def rmse_display_table(rmse: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per display the mean over participants of their mean RMSE (the seed's Section IV.A)."""
+    out: list[dict[str, Any]] = []
+    for display in sorted({r["display"] for r in rmse}, key=_display_key):
+        mine = [r for r in rmse if r["display"] == display]
         out.append(
             {
                 "display": display,
-                "participant": "mean",
-                "runs": len(means),
-                "rmse_mean_deg": stats(means)["mean"],
+                "participants": len(mine),
+                "runs": sum(int(r["runs"]) for r in mine),
+                "rmse_mean_deg": stats([float(r["rmse_mean_deg"]) for r in mine])["mean"],
+                "seed_rmse_mean_deg": SEED_RMSE_MEAN.get(display, math.nan),
             }
         )
     return out
 
 
-def variance_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean variances per display: steady state over all runs (``G = "steady"``, sigma^2),
-    then in the ROI per G over the DYN12 runs (seed Fig. 17)."""
+def variance_table(rows: Sequence[Any]) -> list[dict[str, Any]]:
+    """Mean variances per display, tidy: ``window = "steady"`` over all runs (sigma^2,
+    ``G`` empty), then ``window = "roi"`` per G over the DYN12 runs (seed Fig. 17)."""
     inc = included_rows(rows)
     out: list[dict[str, Any]] = []
     for display in sorted({r["display"] for r in inc}, key=_display_key):
@@ -241,7 +264,8 @@ def variance_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         out.append(
             {
                 "display": display,
-                "G": "steady",
+                "window": "steady",
+                "G": math.nan,
                 "runs": len(mine),
                 "var_e": stats([float(r["sigma_e"]) ** 2 for r in mine])["mean"],
                 "var_de": stats([float(r["sigma_de"]) ** 2 for r in mine])["mean"],
@@ -253,6 +277,7 @@ def variance_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             out.append(
                 {
                     "display": display,
+                    "window": "roi",
                     "G": G,
                     "runs": ve["n"],
                     "var_e": ve["mean"],
@@ -262,7 +287,7 @@ def variance_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def exclusion_counts(rows: Sequence[dict[str, Any]], partials: int = 0) -> dict[str, int]:
+def exclusion_counts(rows: Sequence[Any], partials: int = 0) -> dict[str, int]:
     """Records read, included and excluded, per reason (a run may have several reasons),
     and the ``*.h5.partial`` files seen (never read)."""
     out = {
@@ -270,7 +295,7 @@ def exclusion_counts(rows: Sequence[dict[str, Any]], partials: int = 0) -> dict[
         "included": sum(1 for r in rows if r["included"]),
         "excluded": sum(1 for r in rows if not r["included"]),
     }
-    for reason in ("training", "incomplete", "invalid", "no_data", "superseded"):
+    for reason in ("training", "incomplete", "invalid", "no_data", "repeated", "superseded"):
         out[reason] = sum(1 for r in rows if reason in r["excluded_reason"].split(";"))
     out["partial_files"] = partials
     return out
