@@ -53,7 +53,7 @@ COLUMN_INFO: dict[str, tuple[str, str]] = {
     **{
         f"{m}_trigger_lag_s": ("s", f"{m}_trigger_t - M_s for a TP of {_MODEL_TEXT[m]}")
         for m in MODELS
-    },  # fmt: skip
+    },
     **{f"{m}_category": ("", f"TP / TN / FP / FN (FN/P) of {_MODEL_TEXT[m]}") for m in MODELS},
     "roi_var_e": ("deg^2", "variance of e in the ROI"),
     "roi_var_de": ("(deg/s)^2", "variance of de/dt in the ROI"),
@@ -61,7 +61,7 @@ COLUMN_INFO: dict[str, tuple[str, str]] = {
     "excluded_reason": (
         "",
         "why not, ;-separated: training, incomplete, invalid, no_data, repeated, superseded",
-    ),  # fmt: skip
+    ),
     "session": ("", "session id"),
     "session_order": ("1", "position of the run in the whole session (0 outside one)"),
     "block": ("1", "display block of the session: 1 = the display done first, 2 = second"),
@@ -78,18 +78,16 @@ COLUMN_INFO: dict[str, tuple[str, str]] = {
     "condition": ("", "DYN1, DYN12 or all"),
     "runs": ("1", "runs in the row's group"),
     "participants": ("1", "participants in the row's group"),
-    **{
-        f"{a}_accuracy_pct": ("%", f"(TP + TN) / runs of {a}") for a in ("subject", *MODELS)
-    },  # fmt: skip
+    **{f"{a}_accuracy_pct": ("%", f"(TP + TN) / runs of {a}") for a in ("subject", *MODELS)},
     **{
         f"{a}_{c}": ("1", f"{c} count of {a}")
         for a in ("subject", *MODELS)
         for c in ("TP", "TN", "FP", "FN")
-    },  # fmt: skip
+    },
     "quantity": (
         "",
         "which lag: detection_lag_s, <model>_trigger_lag_s, press_minus_combined_trigger_s",
-    ),  # fmt: skip
+    ),
     "n": ("1", "lags.csv: runs with a value; sweep.csv: the threshold multiple n (|x| > n sigma)"),
     "mean": ("s", "mean"),
     "std": ("s", "standard deviation (ddof 1)"),
