@@ -75,7 +75,9 @@ def load_px(path) -> np.ndarray:
 def test_snapshot_equals_direct_render(tmp_path, capsys, display):
     rec, ft, y = make_record(tmp_path, display)
     out = tmp_path / "tick17.png"
-    assert main(["snapshot", "--record", str(rec), "--tick", "17", "--out", str(out)]) == 0
+    assert (
+        main(["snapshot", "--record", str(rec), "--tick", "17", "--out", str(out), "--bare"]) == 0
+    )
     assert capsys.readouterr().out.strip().endswith("tick17.png")
     direct = pygame.Surface((800, 600))
     _target, follower = Renderer(GEOM).draw_run(direct, display, float(ft[17]), float(y[17]))
@@ -114,7 +116,10 @@ def test_snapshot_equals_what_the_run_showed(tmp_path):
     last = int(log.tick[-1])
     assert last == n - 1
     out = tmp_path / "last.png"
-    assert main(["snapshot", "--record", str(rec), "--tick", str(last), "--out", str(out)]) == 0
+    assert (
+        main(["snapshot", "--record", str(rec), "--tick", str(last), "--out", str(out), "--bare"])
+        == 0
+    )
     assert np.array_equal(load_px(out), shown)
 
 
@@ -157,3 +162,26 @@ def test_bad_display_attribute(tmp_path, capsys):
     out = tmp_path / "x.png"
     assert main(["snapshot", "--record", str(rec), "--tick", "0", "--out", str(out)]) == 2
     assert "preview" in capsys.readouterr().err
+
+
+def test_snapshot_caption_and_scale_bar(tmp_path):
+    from app.cli.snapshot import CAPTION_PX, scale_bar_deg
+
+    rec, ft, y = make_record(tmp_path, "pursuit")
+    out = tmp_path / "cap.png"
+    assert main(["snapshot", "--record", str(rec), "--tick", "17", "--out", str(out)]) == 0
+    snap = load_px(out)
+    assert snap.shape == (800, 600 + CAPTION_PX, 3)
+    direct = pygame.Surface((800, 600))
+    Renderer(GEOM).draw_run(direct, "pursuit", float(ft[17]), float(y[17]))
+    # the frame above the caption is the frame, pixel for pixel
+    assert np.array_equal(snap[:, :600], pygame.surfarray.array3d(direct))
+    strip = snap[:, 600:]
+    dark = np.all(strip < 80, axis=2)
+    assert dark[:, : CAPTION_PX - 30].sum() > 500  # two lines of text
+    # the scale bar: a solid black run whose length is the bar's degrees times px_per_deg
+    bar_row = dark[:, CAPTION_PX - 13]
+    xs = np.flatnonzero(bar_row)
+    run = xs[: np.argmax(np.diff(np.append(xs, xs[-1] + 10)) > 1) + 1]
+    deg = scale_bar_deg(GEOM.px_per_deg, 800)
+    assert (run[0], run[-1] + 1 - run[0]) == (8, round(deg * GEOM.px_per_deg))

@@ -2,7 +2,9 @@
 
 Uses the run's own renderer and the display geometry stored in the record's attributes
 (``px_per_deg``, ``screen_w``, ``screen_h``, square sizes, colours, sign), so the image is
-pixel for pixel the frame that showed that tick.
+pixel for pixel the frame that showed that tick. Below the frame a caption strip says
+what the image is (record, condition, tick, time, signals) and carries a scale bar in
+degrees; ``--bare`` leaves it off (the image is then the frame alone).
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ def register(subparsers: Any) -> None:
         metavar="PNG",
         help="output image; format from the suffix (.png, .bmp, .tga, .jpg)",
     )
+    p.add_argument(
+        "--bare",
+        action="store_true",
+        help="the frame alone, without the caption strip and scale bar below it",
+    )
     p.set_defaults(func=run)
 
 
@@ -64,18 +71,78 @@ def _tick_index(path: Path, data: dict[str, Any], tick: int, n: int) -> int:
     return tick
 
 
-def render_tick(record_path: str | os.PathLike[str], tick: int) -> Any:
+#: height of the caption strip below the frame, px
+CAPTION_PX = 96
+_CAPTION_BG = (255, 255, 255)
+_CAPTION_FG = (0, 0, 0)
+
+
+def scale_bar_deg(px_per_deg: float, frame_w: int) -> float:
+    """A round number of degrees whose bar is at most a quarter of the frame's width."""
+    for deg in (10.0, 5.0, 2.0, 1.0, 0.5, 0.2, 0.1):
+        if deg * px_per_deg <= frame_w / 4:
+            return deg
+    return 0.1
+
+
+def add_caption(frame: Any, lines: list[str], px_per_deg: float) -> tuple[Any, tuple[int, int]]:
+    """The frame with a caption strip below it: text lines and a scale bar.
+
+    Returns the new surface and the bar's pixel span ``(x0, x1)`` on its last row of text.
+    The frame itself is copied unchanged into the top of the image.
+    """
+    import pygame
+
+    w, h = frame.get_size()
+    out = pygame.Surface((w, h + CAPTION_PX))
+    out.fill(_CAPTION_BG)
+    out.blit(frame, (0, 0))
+    if not pygame.font.get_init():
+        pygame.font.init()
+    font = pygame.font.Font(None, 22)
+    y = h + 6
+    for line in lines:
+        out.blit(font.render(line, True, _CAPTION_FG), (8, y))
+        y += 20
+    deg = scale_bar_deg(px_per_deg, w)
+    length = round(deg * px_per_deg)
+    x0, x1 = 8, 8 + length
+    bar_y = h + CAPTION_PX - 14
+    pygame.draw.rect(out, _CAPTION_FG, pygame.Rect(x0, bar_y, length, 4))
+    for x in (x0, x1 - 1):
+        pygame.draw.rect(out, _CAPTION_FG, pygame.Rect(x, bar_y - 4, 1, 12))
+    label = font.render(f"{deg:g} deg = {length} px on the participant's screen", True, _CAPTION_FG)
+    out.blit(label, (x1 + 10, bar_y - 8))
+    return out, (x0, x1)
+
+
+def caption_lines(path: Path, attrs: dict[str, Any], tick: int, row: dict[str, float]) -> list[str]:
+    """What the caption says: the record, the condition, the tick and its signals."""
+    who = f"participant {attrs.get('participant')}, " if attrs.get("participant") else ""
+    return [
+        f"{path.name}: {who}{attrs.get('display')} {attrs.get('case')} "
+        f"(G = {float(attrs.get('G', 0.0)):g} 1/s), realization {attrs.get('realization')}",
+        f"tick {tick}, t = {row['t']:.3f} s: f_t = {row['ft']:.3f} deg, y = {row['y']:.3f} deg, "
+        f"e = {row['ft'] - row['y']:.3f} deg (white: target, green: "
+        + ("system output y)" if attrs.get("display") == "pursuit" else "-e = y - f_t)"),
+    ]
+
+
+def render_tick(record_path: str | os.PathLike[str], tick: int, caption: bool = False) -> Any:
     """Render tick ``tick`` of a record onto a new surface.
 
     Parameters
     ----------
     record_path : str or path-like
     tick : int
+    caption : bool
+        Add the caption strip with the scale bar below the frame.
 
     Returns
     -------
     pygame.Surface
-        ``screen_w`` x ``screen_h`` of the record's geometry.
+        ``screen_w`` x ``screen_h`` of the record's geometry (plus `CAPTION_PX` rows
+        with ``caption``).
 
     Raises
     ------
@@ -113,6 +180,13 @@ def render_tick(record_path: str | os.PathLike[str], tick: int) -> Any:
         Renderer(geom).draw_run(surface, display, ft_i, y_i)
     except ValueError as exc:
         raise UserError(f"{path}: tick {tick}: {exc}") from None
+    if caption:
+        t = rec.data.get("t")
+        row = {"t": float(t[i]) if t is not None and len(t) > i else float("nan"),
+               "ft": ft_i, "y": y_i}  # fmt: skip
+        surface, _bar = add_caption(
+            surface, caption_lines(path, rec.attrs, tick, row), geom.px_per_deg
+        )
     return surface
 
 
@@ -124,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{out}: expected an image name ending in {', '.join(_IMAGE_SUFFIXES)}")
     if not out.parent.is_dir():
         raise UserError(f"{out}: folder {out.parent} does not exist")
-    surface = render_tick(args.record, args.tick)
+    surface = render_tick(args.record, args.tick, caption=not args.bare)
     import pygame
 
     try:
