@@ -23,6 +23,7 @@ __all__ = [
     "plot_model_accuracy",
     "plot_rmse",
     "plot_sweep",
+    "who",
 ]
 
 _DISPLAY_COLOUR = {"compensatory": "tab:red", "pursuit": "tab:blue"}
@@ -42,13 +43,29 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def who(rows: Sequence[Any]) -> str:
+    """The participants of some rows, for a title: ``participant 3``, ``participants 3, 4``."""
+    parts = sorted({str(r["participant"]) for r in rows}, key=lambda p: (len(p), p))
+    if not parts:
+        return "no participants"
+    if len(parts) == 1:
+        return f"participant {parts[0]}"
+    if len(parts) <= 6:
+        return f"participants {', '.join(parts)}"
+    return f"{len(parts)} participants ({parts[0]} ... {parts[-1]})"
+
+
 def _boxplot(
     ax: Any, data: list[list[float]], positions: list[float], colour: str, width: float
-) -> None:
-    """Boxplot that tolerates empty groups; black circles mark the means (as the seed's)."""
+) -> list[int]:
+    """Boxplot that tolerates empty groups; black circles mark the means (as the seed's).
+
+    Returns the number of values of every box (0 for an empty group), for the tick labels.
+    """
+    counts = [len(d) for d in data]
     keep = [(d, p) for d, p in zip(data, positions, strict=True) if d]
     if not keep:
-        return
+        return counts
     values, pos = zip(*keep, strict=True)
     ax.boxplot(
         list(values),
@@ -63,14 +80,25 @@ def _boxplot(
         manage_ticks=False,
     )
     ax.plot(pos, [float(np.mean(v)) for v in values], "o", color="black", markersize=4)
+    return counts
 
 
-def plot_detection_lags(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def _ticks_with_n(labels: Sequence[str], counts: Sequence[Sequence[int]]) -> list[str]:
+    """Tick labels with the n of each box below them: ``C1`` / ``n = 10/10/10``."""
+    out = []
+    for i, label in enumerate(labels):
+        ns = "/".join(str(c[i]) for c in counts)
+        out.append(f"{label}\nn = {ns}")
+    return out
+
+
+def detection_lags_figure(rows: Sequence[dict[str, Any]]) -> Any:
     """Participant's detection lag (TP runs) per G for both displays (seed Fig. 18)."""
     inc = [r for r in included_rows(rows) if float(r["G"]) > 0 and r["subject_category"] == "TP"]
     gs = sorted({float(r["G"]) for r in inc})
     fig = _figure(7, 4)
     ax = fig.add_subplot()
+    counts = []
     for j, display in enumerate(DISPLAYS):
         data = [
             [
@@ -80,18 +108,34 @@ def plot_detection_lags(rows: Sequence[dict[str, Any]], path: Path) -> Path:
             ]
             for G in gs
         ]
-        _boxplot(
-            ax, data, [i + (j - 0.5) * 0.35 for i in range(len(gs))], _DISPLAY_COLOUR[display], 0.3
+        counts.append(
+            _boxplot(
+                ax,
+                data,
+                [i + (j - 0.5) * 0.35 for i in range(len(gs))],
+                _DISPLAY_COLOUR[display],
+                0.3,
+            )
         )
         ax.plot([], [], color=_DISPLAY_COLOUR[display], label=display)
-    ax.set_xticks(range(len(gs)), [f"{G:g}" for G in gs])
-    ax.set_xlabel("G [1/s]")
+    ax.set_xticks(range(len(gs)), _ticks_with_n([f"{G:g}" for G in gs], counts))
+    ax.set_xlabel("G [1/s]; n = TP runs per box (" + " / ".join(DISPLAYS) + ")")
     ax.set_ylabel("detection lag after M [s]")
-    ax.set_title("Participant's detection lag (TP runs)")
+    ax.set_title(f"Participant's detection lag (TP runs), {who(inc)}")
+    finite = [
+        float(r["detection_lag_s"]) for r in inc if math.isfinite(float(r["detection_lag_s"]))
+    ]
+    # lags of TP runs are >= 0: the axis starts at 0 so boxes compare by their height
+    ax.set_ylim(0.0, 1.15 * max(finite) if finite and max(finite) > 0 else 1.0)
     ax.grid(True, alpha=0.3)
     if gs:
         ax.legend()
-    return _save(fig, path)
+    return fig
+
+
+def plot_detection_lags(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Write `detection_lags_figure` as a PNG; returns ``path``."""
+    return _save(detection_lags_figure(rows), path)
 
 
 def _participant_accuracy(rows: Sequence[dict[str, Any]], column: str) -> list[float]:
@@ -102,7 +146,7 @@ def _participant_accuracy(rows: Sequence[dict[str, Any]], column: str) -> list[f
     return out
 
 
-def plot_model_accuracy(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def model_accuracy_figure(rows: Sequence[dict[str, Any]]) -> Any:
     """Model accuracy per case, per participant, for e, de/dt and combined (seed Fig. 19)."""
     inc = included_rows(rows)
     displays = [d for d in DISPLAYS if any(r["display"] == d for r in inc)] or list(DISPLAYS)
@@ -111,36 +155,50 @@ def plot_model_accuracy(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     for ax, display in zip(axes, displays, strict=True):
         mine = [r for r in inc if r["display"] == display]
         cases = sorted({(float(r["G"]), r["case"]) for r in mine})
+        counts = []
         for k, model in enumerate(MODELS):
             data = [
                 _participant_accuracy([r for r in mine if r["case"] == c], f"{model}_category")
                 for _, c in cases
             ]
-            _boxplot(
-                ax,
-                data,
-                [i + (k - 1) * 0.27 for i in range(len(cases))],
-                _MODEL_COLOUR[model],
-                0.22,
+            counts.append(
+                _boxplot(
+                    ax,
+                    data,
+                    [i + (k - 1) * 0.27 for i in range(len(cases))],
+                    _MODEL_COLOUR[model],
+                    0.22,
+                )
             )
             ax.plot([], [], color=_MODEL_COLOUR[model], label=_MODEL_LABEL[model])
-        ax.set_xticks(range(len(cases)), [c for _, c in cases])
+        ax.set_xticks(range(len(cases)), _ticks_with_n([c for _, c in cases], counts))
+        ax.set_xlabel("case; n = participants per box (e / de / combined)")
         ax.set_ylim(-5, 105)
         ax.set_ylabel("model accuracy per participant [%]")
-        ax.set_title(display)
+        ax.set_title(f"{display}, {who(mine)}")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
-    return _save(fig, path)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    return fig
 
 
-def plot_rmse(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def plot_model_accuracy(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Write `model_accuracy_figure` as a PNG; returns ``path``."""
+    return _save(model_accuracy_figure(rows), path)
+
+
+def rmse_figure(rows: Sequence[Any]) -> Any:
     """Steady-state RMSE per participant and display, and participants' means per display
-    (seed Fig. 15)."""
+    (seed Fig. 15). The RMSE axis starts at 0 (why: a zoomed axis makes a 1 % difference look
+    like a factor of two); solid lines: the mean over participants, dashed: the seed's."""
+    from app.analysis.summary import SEED_RMSE_MEAN
+
     inc = included_rows(rows)
-    parts = sorted({r["participant"] for r in inc})
+    parts = sorted({r["participant"] for r in inc}, key=lambda p: (len(str(p)), str(p)))
     fig = _figure(11, 4)
-    ax_p, ax_d = fig.subplots(1, 2, width_ratios=[3, 1])
+    ax_p, ax_d = fig.subplots(1, 2, width_ratios=[3, 1], sharey=True)
     means: dict[str, list[float]] = {d: [] for d in DISPLAYS}
+    top = 0.0
+    counts = []
     for j, display in enumerate(DISPLAYS):
         data = []
         for p in parts:
@@ -149,30 +207,51 @@ def plot_rmse(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                 for r in inc
                 if r["display"] == display and r["participant"] == p
             ]
+            v = [x for x in v if math.isfinite(x)]
             data.append(v)
             if v:
                 means[display].append(float(np.mean(v)))
-        _boxplot(
-            ax_p,
-            data,
-            [i + (j - 0.5) * 0.35 for i in range(len(parts))],
-            _DISPLAY_COLOUR[display],
-            0.3,
+                top = max(top, max(v))
+        colour = _DISPLAY_COLOUR[display]
+        counts.append(
+            _boxplot(ax_p, data, [i + (j - 0.5) * 0.35 for i in range(len(parts))], colour, 0.3)
         )
-        ax_p.plot([], [], color=_DISPLAY_COLOUR[display], label=display)
+        ax_p.plot([], [], color=colour, marker="s", mfc="none", ls="none", label=f"{display} runs")
         if means[display]:
-            ax_p.axhline(float(np.mean(means[display])), color=_DISPLAY_COLOUR[display], lw=0.8)
-    ax_p.set_xticks(range(len(parts)), parts, rotation=45 if len(parts) > 8 else 0)
-    ax_p.set_xlabel("participant")
-    ax_p.set_ylabel("RMSE of e, 0 <= t < 30 s [deg]")
+            mean = float(np.mean(means[display]))
+            for ax in (ax_p, ax_d):
+                ax.axhline(mean, color=colour, lw=0.8)
+            ax_p.plot([], [], color=colour, lw=0.8, label=f"{display}: mean over participants")
+        seed = SEED_RMSE_MEAN.get(display)
+        if seed is not None:
+            for ax in (ax_p, ax_d):
+                ax.axhline(seed, color=colour, lw=0.8, ls="--")
+            ax_p.plot([], [], color=colour, lw=0.8, ls="--", label=f"{display}: seed (IV.A)")
+            top = max(top, seed)
+    ax_p.plot([], [], "o", color="black", markersize=4, label="mean of a box")
+    ax_p.set_xticks(range(len(parts)), _ticks_with_n([str(p) for p in parts], counts))
+    ax_p.set_xlabel("participant; n = runs per box (" + " / ".join(DISPLAYS) + ")")
+    ax_p.set_ylabel("RMSE of e, steady state 0 <= t < 30 s [deg]")
+    ax_p.set_title(f"Steady-state RMSE per run, {who(inc)}")
     ax_p.grid(True, alpha=0.3)
-    ax_p.legend()
-    for j, display in enumerate(DISPLAYS):
-        _boxplot(ax_d, [means[display]], [j], _DISPLAY_COLOUR[display], 0.5)
-    ax_d.set_xticks(range(len(DISPLAYS)), list(DISPLAYS))
-    ax_d.set_ylabel("participant's mean RMSE [deg]")
+    ax_p.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
+    n_d = [
+        _boxplot(ax_d, [means[d]], [j], _DISPLAY_COLOUR[d], 0.5)[0] for j, d in enumerate(DISPLAYS)
+    ]
+    ax_d.set_xticks(
+        range(len(DISPLAYS)), [f"{d}\nn = {n}" for d, n in zip(DISPLAYS, n_d, strict=True)]
+    )
+    ax_d.set_title("participants' means")
     ax_d.grid(True, alpha=0.3)
-    return _save(fig, path)
+    ax_d.tick_params(labelleft=True)
+    ax_d.set_ylabel("participant's mean RMSE [deg]")
+    fig.legend(loc="outside lower center", ncols=4, fontsize=8)
+    return fig
+
+
+def plot_rmse(rows: Sequence[Any], path: Path) -> Path:
+    """Write `rmse_figure` as a PNG; returns ``path``."""
+    return _save(rmse_figure(rows), path)
 
 
 def plot_example_trace(
@@ -235,20 +314,47 @@ def plot_example_trace(
     return _save(fig, path)
 
 
-def plot_sweep(table: Sequence[dict[str, Any]], path: Path, display: str = "all") -> Path:
-    """Model accuracy against n per G for e and de/dt (seed Fig. 9 as curves)."""
-    sel = [r for r in table if r["display"] == display]
-    fig = _figure(10, 4)
-    axes = fig.subplots(1, 2, sharey=True)
-    for ax, signal in zip(axes, ("e", "de"), strict=True):
-        for G in sorted({r["G"] for r in sel}):
-            rs = [r for r in sel if r["signal"] == signal and r["G"] == G]
-            label = "DYN1" if G == 0 else f"G = {G:g}"
-            ax.plot([r["n"] for r in rs], [r["accuracy_pct"] for r in rs], label=label)
-        ax.set_title(f"{_MODEL_LABEL[signal]} ({display})")
-        ax.set_xlabel("threshold n [σ]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[0].set_ylabel("model accuracy [%]")
-    axes[0].set_ylim(-5, 105)
-    return _save(fig, path)
+def sweep_figure(
+    table: Sequence[dict[str, Any]], rows: Sequence[Any] = (), display: str = ""
+) -> Any:
+    """Model accuracy against n for e and de/dt, one curve per case (seed Fig. 9 as curves).
+
+    One row of panels per display (or only ``display``); the legend sits beside the panels,
+    so it covers no curve. ``rows`` (runs.csv rows) name the cases and the participants.
+    """
+    names = {(str(r["display"]), float(r["G"])): str(r["case"]) for r in rows}
+    displays = (
+        [display] if display else [d for d in DISPLAYS if any(r["display"] == d for r in table)]
+    )
+    if not displays:
+        displays = ["all"]
+    fig = _figure(11, 3.6 * len(displays))
+    axes = fig.subplots(len(displays), 2, sharey=True, squeeze=False)
+    for row_axes, disp in zip(axes, displays, strict=True):
+        sel = [r for r in table if r["display"] == disp]
+        for ax, signal in zip(row_axes, ("e", "de"), strict=True):
+            for G in sorted({float(r["G"]) for r in sel}):
+                rs = [r for r in sel if r["signal"] == signal and float(r["G"]) == G]
+                case = names.get((disp, G), "DYN1" if G == 0 else f"G = {G:g}")
+                runs = rs[0]["runs"] if rs else 0
+                ax.plot(
+                    [r["n"] for r in rs],
+                    [r["accuracy_pct"] for r in rs],
+                    label=f"{case} (G = {G:g} 1/s, {runs} runs)",
+                )
+            ax.set_title(f"{_MODEL_LABEL[signal]} model, {disp}")
+            ax.set_xlabel("threshold n [σ]")
+            ax.grid(True, alpha=0.3)
+            ax.set_ylim(-5, 105)
+        row_axes[0].set_ylabel("model accuracy [%]")
+        row_axes[1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    if rows:
+        fig.suptitle(f"Threshold sweep, {who(included_rows(rows))}")
+    return fig
+
+
+def plot_sweep(
+    table: Sequence[dict[str, Any]], path: Path, rows: Sequence[Any] = (), display: str = ""
+) -> Path:
+    """Write `sweep_figure` as a PNG; returns ``path``."""
+    return _save(sweep_figure(table, rows, display), path)

@@ -201,7 +201,7 @@ def _write_figures(
         "fig_detection_lag": plots.plot_detection_lags(rows, out / "detection_lag.png"),
         "fig_model_accuracy": plots.plot_model_accuracy(rows, out / "model_accuracy.png"),
         "fig_rmse": plots.plot_rmse(rows, out / "rmse.png"),
-        "fig_sweep": plots.plot_sweep(sweep, out / "sweep.png"),
+        "fig_sweep": plots.plot_sweep(sweep, out / "sweep.png", rows),
     }
     example = _example_run(analyses)
     if example is not None and example.detection is not None:
@@ -553,8 +553,10 @@ def write_report(
             "black circles: means.",
             "fig_example": "Example run: e and de/dt with the steady-state window, the ROI, the "
             "thresholds, the press and the triggers (seed Fig. 11 / 14).",
-            "fig_rmse": "Steady-state RMSE per participant and display (seed Fig. 15).",
-            "fig_sweep": "Threshold sweep, all displays (seed Fig. 9).",
+            "fig_rmse": "Steady-state RMSE per participant and display (seed Fig. 15), axis "
+            "from 0; solid lines: mean over participants, dashed: the seed's value (IV.A); "
+            "n = runs per box.",
+            "fig_sweep": "Threshold sweep per display, one curve per case (seed Fig. 9).",
         }
         for key, caption in captions.items():
             if key in figures:
