@@ -84,6 +84,7 @@ COLUMN_INFO: dict[str, tuple[str, str]] = {
         for a in ("subject", *MODELS)
         for c in ("TP", "TN", "FP", "FN")
     },
+    "combined_FN/P": ("1", "runs where one model said FP and the other FN (combined model)"),
     "quantity": (
         "",
         "which lag: detection_lag_s, <model>_trigger_lag_s, press_minus_combined_trigger_s",
