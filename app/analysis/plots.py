@@ -92,7 +92,7 @@ def _ticks_with_n(labels: Sequence[str], counts: Sequence[Sequence[int]]) -> lis
     return out
 
 
-def detection_lags_figure(rows: Sequence[dict[str, Any]]) -> Any:
+def detection_lags_figure(rows: Sequence[Any]) -> Any:
     """Participant's detection lag (TP runs) per G for both displays (seed Fig. 18)."""
     inc = [r for r in included_rows(rows) if float(r["G"]) > 0 and r["subject_category"] == "TP"]
     gs = sorted({float(r["G"]) for r in inc})
@@ -133,12 +133,12 @@ def detection_lags_figure(rows: Sequence[dict[str, Any]]) -> Any:
     return fig
 
 
-def plot_detection_lags(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def plot_detection_lags(rows: Sequence[Any], path: Path) -> Path:
     """Write `detection_lags_figure` as a PNG; returns ``path``."""
     return _save(detection_lags_figure(rows), path)
 
 
-def _participant_accuracy(rows: Sequence[dict[str, Any]], column: str) -> list[float]:
+def _participant_accuracy(rows: Sequence[Any], column: str) -> list[float]:
     out = []
     for p in sorted({r["participant"] for r in rows}):
         mine = [r[column] for r in rows if r["participant"] == p]
@@ -146,7 +146,7 @@ def _participant_accuracy(rows: Sequence[dict[str, Any]], column: str) -> list[f
     return out
 
 
-def model_accuracy_figure(rows: Sequence[dict[str, Any]]) -> Any:
+def model_accuracy_figure(rows: Sequence[Any]) -> Any:
     """Model accuracy per case, per participant, for e, de/dt and combined (seed Fig. 19)."""
     inc = included_rows(rows)
     displays = [d for d in DISPLAYS if any(r["display"] == d for r in inc)] or list(DISPLAYS)
@@ -181,7 +181,7 @@ def model_accuracy_figure(rows: Sequence[dict[str, Any]]) -> Any:
     return fig
 
 
-def plot_model_accuracy(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def plot_model_accuracy(rows: Sequence[Any], path: Path) -> Path:
     """Write `model_accuracy_figure` as a PNG; returns ``path``."""
     return _save(model_accuracy_figure(rows), path)
 
@@ -314,9 +314,7 @@ def plot_example_trace(
     return _save(fig, path)
 
 
-def sweep_figure(
-    table: Sequence[dict[str, Any]], rows: Sequence[Any] = (), display: str = ""
-) -> Any:
+def sweep_figure(table: Sequence[Any], rows: Sequence[Any] = (), display: str = "") -> Any:
     """Model accuracy against n for e and de/dt, one curve per case (seed Fig. 9 as curves).
 
     One row of panels per display (or only ``display``); the legend sits beside the panels,
@@ -354,7 +352,7 @@ def sweep_figure(
 
 
 def plot_sweep(
-    table: Sequence[dict[str, Any]], path: Path, rows: Sequence[Any] = (), display: str = ""
+    table: Sequence[Any], path: Path, rows: Sequence[Any] = (), display: str = ""
 ) -> Path:
     """Write `sweep_figure` as a PNG; returns ``path``."""
     return _save(sweep_figure(table, rows, display), path)

@@ -80,13 +80,13 @@ def pool_groups(records: Sequence[Path]) -> tuple[list[PoolGroup], list[str]]:
     groups: dict[tuple[str, int], PoolGroup] = {}
     for p, fp, who, sess, _start in info:
         r = rank[(who, sess)]
-        key = (fp, r)
-        if key not in groups:
+        gkey = (fp, r)
+        if gkey not in groups:
             label = f"config-{fp}" if len(prints) > 1 else ""
             if max(rank.values()) > 1:
                 label = f"{label}_session{r}" if label else f"session{r}"
-            groups[key] = PoolGroup(label or "all", fp, r)
-        groups[key].records.append(p)
+            groups[gkey] = PoolGroup(label or "all", fp, r)
+        groups[gkey].records.append(p)
     problems: list[str] = []
     if len(prints) > 1:
         counts = {fp: sum(1 for x in info if x[1] == fp) for fp in prints}

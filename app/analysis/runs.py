@@ -401,9 +401,9 @@ def mark_blocks(analyses: Sequence[RunAnalysis]) -> None:
             d[r.display] = min(d.get(r.display, r.session_order), r.session_order)
     for an in analyses:
         r = an.row
-        d = first.get((r.participant, r.session))
-        if d and r.display in d:
-            r.block = 1 + sorted(d.values()).index(d[r.display])
+        blocks = first.get((r.participant, r.session))
+        if blocks and r.display in blocks:
+            r.block = 1 + sorted(blocks.values()).index(blocks[r.display])
 
 
 #: the only datasets the per-run analysis reads (reading is most of its time)

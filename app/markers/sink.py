@@ -13,8 +13,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE
-
 __all__ = ["MARKER_KINDS", "EventSink", "RunMarkers", "condition_text"]
 
 #: the markers a run (and a session) sends, in the order they can happen
@@ -73,10 +71,14 @@ class RunMarkers:
     sink : EventSink
     plan : RunPlan
         The run's condition goes into every marker's text.
+    event_kinds : mapping
+        The ring's event codes -> ``"press"``, ``"release"``, ``"fault"`` (given by the run,
+        so that this module, below the loop in the layers, needs none of the loop's names).
     """
 
-    def __init__(self, sink: EventSink, plan: Any) -> None:
+    def __init__(self, sink: EventSink, plan: Any, event_kinds: Mapping[int, str]) -> None:
         self.sink = sink
+        self.event_kinds = dict(event_kinds)
         self.condition = condition_text(plan)
         self.started = False
         self.measuring = False
@@ -103,13 +105,11 @@ class RunMarkers:
                     out.append((int(deadline[idx[0]]), "measurement_start", ""))
             self.last_deadline_ns = int(deadline[-1])
         for ev in events:
-            ev_kind = int(ev["kind"])
+            ev_kind = self.event_kinds.get(int(ev["kind"]), "")
             t = f"t={float(ev['t']):.6f}"
-            if ev_kind == EV_PRESS:
-                out.append((int(ev["recv_ns"]), "press", t))
-            elif ev_kind == EV_RELEASE:
-                out.append((int(ev["recv_ns"]), "release", t))
-            elif ev_kind == EV_FAULT:
+            if ev_kind in ("press", "release"):
+                out.append((int(ev["recv_ns"]), ev_kind, t))
+            elif ev_kind == "fault":
                 fault = bytes(ev["fault"]).decode("utf-8", "replace")
                 out.append((int(ev["recv_ns"]), "fault", f"{t} kind={fault}"))
         for mono_ns, name, extra in sorted(out, key=lambda x: x[0]):

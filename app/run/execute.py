@@ -25,7 +25,7 @@ from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import UserError
 from app.loop.clock import VirtualClock
 from app.loop.process import LoopProcess
-from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
+from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, H_STOP, StateRing, remove_orphan_rings
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler, TimingStats
 from app.markers.sink import RunMarkers
@@ -44,6 +44,9 @@ from app.run.recorder import Recorder, RecorderThread
 from hardware.device import DeviceError
 
 __all__ = ["RunOptions", "RunResult", "execute_run", "record_path"]
+
+#: the ring's event codes as the markers name them
+_EVENT_KINDS = {EV_PRESS: "press", EV_RELEASE: "release", EV_FAULT: "fault"}
 
 #: faults that say something about the run but do not invalidate its input
 _BENIGN_FAULTS = frozenset({"recovered"})
@@ -172,7 +175,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
-        markers=RunMarkers(opts.markers, plan) if opts.markers is not None else None,
+        markers=RunMarkers(opts.markers, plan, _EVENT_KINDS) if opts.markers is not None else None,
     )
 
 
