@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from app.errors import RecordError
 from app.record.hdf5 import read_record
 
 __all__ = ["PoolGroup", "common_root", "config_fingerprint", "pool_groups", "pooling_problems"]
@@ -57,7 +58,10 @@ def pool_groups(records: Sequence[Path]) -> tuple[list[PoolGroup], list[str]]:
     """
     info = []
     for p in records:
-        a = _attrs(p)
+        try:
+            a = _attrs(p)
+        except RecordError:
+            continue  # not a record: the analysis skips it (or refuses it with --strict)
         info.append(
             (
                 p,

@@ -6,7 +6,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from app.analysis.summary import (
 from app.analysis.sweep import SWEEP_COLUMNS, best_n, sweep_table
 from app.errors import UserError
 from app.record.hdf5 import read_record
+from app.record.lock import locked_by
 
 __all__ = ["AnalysisOutput", "analyze", "seed_inconsistencies", "write_report"]
 
@@ -80,6 +81,8 @@ class AnalysisOutput:
     counts: dict[str, int]
     analyses: list[RunAnalysis]
     seconds: float
+    #: files found in a folder that could not be analysed, with the reason
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
 
 
 def analyze(
@@ -89,6 +92,7 @@ def analyze(
     *,
     plots: bool = True,
     definitions_source: str = "",
+    strict: bool = False,
     check_pooling: bool = True,
     root: Path | None = None,
 ) -> AnalysisOutput:
@@ -105,6 +109,10 @@ def analyze(
         Write the PNG figures.
     definitions_source : str
         Where the definitions came from, for the report.
+    strict : bool
+        A file found in a folder that cannot be analysed is an error; by default it is
+        skipped and named with its reason (``AnalysisOutput.skipped``, report.md).
+        A record named in ``paths`` is always an error when it cannot be read.
     check_pooling : bool
         Refuse records of more than one experiment configuration, or of more than one
         session of a participant (`app.analysis.pooling`); False: the caller has split them.
@@ -131,7 +139,21 @@ def analyze(
             "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
             "the report by configuration and session"
         )
-    analyses = analyse_records(records, definitions, root or common_root(paths))
+    named = {Path(p) for p in paths if Path(p).is_file()}
+    skipped: list[tuple[Path, str]] = []
+    analyses = analyse_records(
+        records, definitions, skipped, lambda p: p not in named, root or common_root(paths)
+    )
+    if skipped and strict:
+        first, why = skipped[0]
+        raise UserError(
+            f"--strict: {len(skipped)} file(s) cannot be analysed; first {first}: {why}"
+        )
+    if not analyses:
+        raise UserError(
+            f"{', '.join(str(p) for p in paths)}: no readable run records "
+            f"({len(skipped)} skipped; first {skipped[0][0]}: {skipped[0][1]})"
+        )
     rows = [an.row for an in analyses]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,6 +174,7 @@ def analyze(
     variances = variance_table(rows)
     files["variances"] = write_csv(out / "variances.csv", VARIANCE_COLUMNS, variances)
     counts = exclusion_counts(rows, len(partials))
+    counts["skipped"] = len(skipped)
     figures: dict[str, Path] = {}
     if plots:
         figures = _write_figures(analyses, sweep, definitions, out)
@@ -163,6 +186,7 @@ def analyze(
         definitions_source=definitions_source,
         counts=counts,
         partials=partials,
+        skipped=skipped,
         summary=t9,
         lags=lags,
         best=best,
@@ -171,7 +195,12 @@ def analyze(
         variances=variances,
         figures=figures,
     )
-    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start)
+    return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start, skipped)
+
+
+def _busy_note(partial: Path) -> str:
+    pid = locked_by(partial)
+    return "" if pid is None else f" (recording in progress by pid {pid})"
 
 
 def _example_run(analyses: Sequence[RunAnalysis]) -> RunAnalysis | None:
@@ -328,6 +357,7 @@ def write_report(
     variances: Sequence[dict[str, Any]],
     rmse_display: Sequence[dict[str, Any]] = (),
     figures: dict[str, Path],
+    skipped: Sequence[tuple[Path, str]] = (),
 ) -> Path:
     """Write report.md from the computed tables."""
     from app import __version__
@@ -394,9 +424,13 @@ def write_report(
     if partials:
         add("Partial files (recover them with `trackexp recover` to include them):\n")
         add(
-            "\n".join(f"- `{p}`" for p in partials[:20]) + ("\n- ..." if len(partials) > 20 else "")
+            "\n".join(f"- `{p}`{_busy_note(p)}" for p in partials[:20])
+            + ("\n- ..." if len(partials) > 20 else "")
         )
         add("")
+    if skipped:
+        add(f"Skipped files ({len(skipped)}; not analysed, with the reason):\n")
+        add("\n".join(f"- `{p}`: {why}" for p, why in skipped) + "\n")
 
     add("## Accuracy (the seed's Table 9 form)\n")
     add(
@@ -615,3 +649,53 @@ def write_report(
     )
     path.write_text("\n".join(out), encoding="utf-8")
     return path
+
+
+def append_identification(
+    result: AnalysisOutput,
+    windows: Sequence[str] = ("0:30",),
+    *,
+    jobs: int = 0,
+    plots: bool = True,
+) -> Path:
+    """Identify the pilot in the included records (``trackexp analyze --identify``).
+
+    Writes the identification (app.identify) into ``REPORT_DIR/identify/`` and appends its
+    section to report.md.
+
+    Parameters
+    ----------
+    result : AnalysisOutput
+        What `analyze` wrote.
+    windows : sequence of str
+        Fitted windows, ``START:END`` [s].
+    jobs : int
+        Worker processes (0: one per CPU).
+    plots : bool
+        Write the identification's figures.
+
+    Returns
+    -------
+    Path
+        The identification's folder.
+    """
+    from app.identify.output import markdown_section, run_identification
+    from app.identify.record import IdentifyOptions, parse_window
+
+    records = [Path(an.row["record"]) for an in result.analyses if an.row["included"]]
+    folder = result.out_dir / "identify"
+    section = ["\n## Pilot identification (seed Appendix E, Fig. 16)\n"]
+    if records:
+        options = IdentifyOptions(windows=tuple(parse_window(w) for w in windows))
+        ident = run_identification(records, folder, options, jobs=jobs, progress=False, plots=plots)
+        section.append(
+            f"Included runs only; full tables in `{folder.name}/` (identification.csv, "
+            "summary.csv, comparison.csv).\n"
+        )
+        section.append(markdown_section(ident, level=3, link_prefix=f"{folder.name}/"))
+    else:
+        section.append("No included run to identify.\n")
+    report = result.files["report"]
+    with report.open("a", encoding="utf-8") as f:
+        f.write("\n".join(section))
+    return folder

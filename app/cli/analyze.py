@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -40,49 +41,106 @@ def register(subparsers: Any) -> None:
         "participant: warn and write one report per group (REPORT_DIR/<group>) instead of "
         "refusing",
     )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a file in a folder that cannot be analysed is an error (default: skipped, named)",
+    )
+    p.add_argument(
+        "--identify",
+        nargs="?",
+        const="0:30",
+        default=None,
+        metavar="START:END",
+        help="also identify the pilot model in the included runs (trackexp identify, window "
+        "default 0:30) into REPORT_DIR/identify and add a section to report.md",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the analysis; returns the exit status."""
-    import sys
-
     from app.analysis.definitions import load_definitions
     from app.analysis.pooling import common_root, pool_groups
-    from app.analysis.report import analyze
     from app.analysis.runs import find_records
     from app.errors import UserError
+    from app.record.lock import locked_by
 
     definitions = load_definitions(args.definitions)
-    records, _partials = find_records(args.paths)  # a missing path fails before anything is written
+    if args.identify is not None:
+        from app.identify.record import parse_window
+
+        parse_window(args.identify)  # a bad window fails before anything is written
+    records, partials = find_records(args.paths)  # a missing path fails before anything is written
+    for p in partials:
+        pid = locked_by(p)
+        if pid is not None:
+            print(f"note: {p}: recording in progress by pid {pid} (not read)", file=sys.stderr)
     groups, problems = pool_groups(records)
     if problems and not args.allow_mixed:
         raise UserError(
             "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
             "the report by configuration and session"
         )
-    source = str(args.definitions) if args.definitions else ""
     if not problems:
-        return _report(analyze(args.paths, args.out, definitions, plots=not args.no_plots,
-                               definitions_source=source))  # fmt: skip
+        return _one(args, args.paths, args.out, definitions, None, True)
     for line in problems:
         print(f"warning: {line}; the report is split into {len(groups)} groups", file=sys.stderr)
     root = common_root(args.paths)
     for g in groups:
         print(f"group {g.label}: {len(g.records)} records")
-        _report(analyze([str(p) for p in g.records], args.out / g.label, definitions,
-                        plots=not args.no_plots, definitions_source=source,
-                        check_pooling=False, root=root))  # fmt: skip
+        _one(args, [str(p) for p in g.records], args.out / g.label, definitions, root, False)
     return 0
 
 
-def _report(result: Any) -> int:
+def _one(
+    args: argparse.Namespace,
+    paths: list[str],
+    out_dir: Path,
+    definitions: Any,
+    root: Path | None,
+    check_pooling: bool,
+) -> int:
+    """One report directory: the analysis of ``paths`` into ``out_dir``."""
+    from app.analysis.report import analyze
+    from app.errors import UserError
+    from app.record.folders import disk_full_message, is_disk_full, prepare_out_dir
+
+    out = prepare_out_dir(out_dir)
+    before = {p.name for p in out.iterdir()}
+    try:
+        result = analyze(
+            paths,
+            out,
+            definitions,
+            plots=not args.no_plots,
+            definitions_source=str(args.definitions) if args.definitions else "",
+            strict=args.strict,
+            check_pooling=check_pooling,
+            root=root,
+        )
+    except (OSError, RuntimeError) as exc:
+        if not is_disk_full(exc):
+            raise
+        for p in out.iterdir():  # what this run began to write is incomplete: never leave it
+            if p.name not in before and p.is_file():
+                p.unlink()
+        raise UserError(disk_full_message(out, "the report")) from None
+    for path, why in result.skipped:
+        print(f"skipped {path}: {why}", file=sys.stderr)
     c = result.counts
     print(
         f"analysed {c['records']} records ({c['included']} included, {c['excluded']} excluded: "
         f"{c['training']} training, {c['incomplete']} incomplete, {c['invalid']} invalid, "
         f"{c['repeated']} repeated, {c['superseded']} superseded; "
-        f"{c['partial_files']} .h5.partial not read) in {result.seconds:.1f} s"
+        f"{c['partial_files']} .h5.partial not read"
+        f"{'; ' + str(c['skipped']) + ' skipped' if c.get('skipped') else ''}) "
+        f"in {result.seconds:.1f} s"
     )
+    if args.identify is not None:
+        from app.analysis.report import append_identification
+
+        folder = append_identification(result, (args.identify,), plots=not args.no_plots)
+        print(f"identification: {folder}")
     print(f"report: {result.files['report']}")
     return 0
