@@ -58,3 +58,8 @@ timing_limits:              # pass/fail limits of trackexp timing-check
   max_lateness_ms: 20.0     # worst tick lateness, ms
   max_missed_ticks: 0       # ticks not served in real time
   max_dropped_frames_pct: 1.0   # dropped display frames, % of the frames
+
+stall_limits:               # beyond any of these the loop stalled and the run is marked invalid
+  max_missed_ticks: 50      # ticks not served in real time over the whole run
+  max_gap_s: 0.5            # longest time between the wake-ups of two consecutive ticks, s
+  max_input_age_s: 0.5      # oldest stick sample a tick may use, s
