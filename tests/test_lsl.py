@@ -8,6 +8,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 # liblsl reads its configuration once, when it first starts: limit discovery to this
 # machine and to a session id of our own, so that tests never see (or disturb) other
@@ -157,3 +158,38 @@ def test_session_start_marker(tmp_path: Path) -> None:
     sink.close()
     assert sample[0] == "session_start session=demo-P03 participant=3 kind=session"
     assert before * 1e-9 + sink.offset_s <= stamp <= after * 1e-9 + sink.offset_s
+
+
+def test_every_event_kind_becomes_a_marker_at_its_receive_time() -> None:
+    from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, EVENT_DTYPE, TICK_DTYPE
+    from app.markers.sink import RunMarkers
+
+    source = f"trackexp-test-{uuid.uuid4().hex}"
+    sink = LslSink(source)
+    inlet = _inlet("source_id", source)
+    plan = RunPlan("pursuit", 5.88, 3, 10.0, participant="4", run_index=9, session="S")
+    markers = RunMarkers(sink, plan, {EV_PRESS: "press", EV_RELEASE: "release", EV_FAULT: "fault"})
+    base = time.monotonic_ns()
+    rows = np.zeros(3, dtype=TICK_DTYPE)
+    rows["t"] = [-0.01, 0.0, 0.01]
+    rows["timing/deadline_ns"] = [base, base + 10_000_000, base + 20_000_000]
+    ev = np.zeros(3, dtype=EVENT_DTYPE)
+    ev["kind"] = [EV_FAULT, EV_PRESS, EV_RELEASE]
+    ev["recv_ns"] = [base + 15_000_000, base + 5_000_000, base + 7_000_000]
+    ev["t"] = [0.005, -0.005, -0.003]
+    ev["fault"][0] = b"stale"
+    markers.on_drain(rows, ev)
+    attrs = markers.finish({"complete": 1, "valid": 0})
+    got = _pull_all(inlet, "run_end", 10.0)
+    inlet.close_stream()
+    sink.close()
+    kinds = [s[0].split(" ", 1)[0] for s, _ in got]
+    # in time order within a drained block, whatever order the ring held them in
+    assert kinds == ["run_start", "press", "release", "measurement_start", "fault", "run_end"]
+    want = [base, base + 5_000_000, base + 7_000_000, base + 10_000_000, base + 15_000_000,
+            base + 20_000_000]  # fmt: skip
+    for (_s, stamp), mono in zip(got, want, strict=True):
+        assert stamp == pytest.approx(mono * 1e-9 + sink.offset_s, abs=1e-9)
+    assert got[4][0][0].endswith("t=0.005000 kind=stale")
+    assert "case=P12F1" in got[1][0][0] and "run_index=9" in got[1][0][0]
+    assert got[5][0][0].endswith("complete=1 valid=0") and attrs["lsl_markers_sent"] == 6
