@@ -193,3 +193,11 @@ def test_every_event_kind_becomes_a_marker_at_its_receive_time() -> None:
     assert got[4][0][0].endswith("t=0.005000 kind=stale")
     assert "case=P12F1" in got[1][0][0] and "run_index=9" in got[1][0][0]
     assert got[5][0][0].endswith("complete=1 valid=0") and attrs["lsl_markers_sent"] == 6
+
+
+def test_session_and_train_refuse_lsl_with_fast_before_creating_anything(tmp_path: Path) -> None:
+    for cmd in (["session"], ["train", "--display", "pursuit"]):
+        p = cli(*cmd, "--participant", "3", "--out", str(tmp_path / "s"), "--fast", "--lsl",
+                "--screen", "none", "--auto", check=False)  # fmt: skip
+        assert p.returncode == 2 and "--lsl with --fast" in p.stderr, p.stderr
+        assert not (tmp_path / "s").exists()

@@ -202,10 +202,12 @@ def store_info_and_notes(
 
 def run(args: argparse.Namespace) -> int:
     from app.errors import UserError
+    from app.markers.options import check_lsl_args
     from app.session.runner import open_session
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     parse_info(args.info)  # a bad --info is refused before anything is created
+    check_lsl_args(args)  # and --lsl with --fast
     displays = None
     if args.displays:
         displays = [d.strip() for d in args.displays.split(",") if d.strip()]

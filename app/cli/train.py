@@ -79,13 +79,14 @@ def run(args: argparse.Namespace) -> int:
         store_info_and_notes,
     )
     from app.errors import UserError
-    from app.markers.options import session_start, sink_from_args
+    from app.markers.options import check_lsl_args, session_start, sink_from_args
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_training
     from app.session.training import StableCriterion
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     parse_info(args.info)  # a bad --info is refused before anything is created
+    check_lsl_args(args)  # and --lsl with --fast
     if args.display not in experiment.definition.displays:
         raise UserError(f"--display {args.display}: not a display of {experiment.directory}")
     try:

@@ -8,7 +8,7 @@ from typing import Any
 
 from app.errors import UserError
 
-__all__ = ["add_lsl_args", "session_start", "sink_from_args"]
+__all__ = ["add_lsl_args", "check_lsl_args", "session_start", "sink_from_args"]
 
 
 def add_lsl_args(p: argparse.ArgumentParser) -> None:
@@ -34,16 +34,22 @@ def add_lsl_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def check_lsl_args(args: argparse.Namespace) -> None:
+    """Refuse flags that cannot go together (called before anything is created)."""
+    wanted = getattr(args, "lsl", False) or getattr(args, "lsl_state", False)
+    if wanted and getattr(args, "fast", False):
+        raise UserError(
+            "--lsl with --fast: a --fast run is on a virtual clock that other recorders "
+            "cannot share; drop one of the two"
+        )
+
+
 def sink_from_args(args: argparse.Namespace, rate_hz: float) -> Any | None:
     """The LSL sink the flags ask for, or None (its outlets close with the process)."""
     want_state = bool(getattr(args, "lsl_state", False))
     if not (getattr(args, "lsl", False) or want_state):
         return None
-    if getattr(args, "fast", False):
-        raise UserError(
-            "--lsl with --fast: a --fast run is on a virtual clock that other recorders "
-            "cannot share; drop one of the two"
-        )
+    check_lsl_args(args)
     from app.markers.lsl import LslSink
 
     return LslSink(getattr(args, "lsl_source_id", None), rate_hz if want_state else None)

@@ -120,7 +120,7 @@ def read_record(path: str | os.PathLike[str], datasets: Sequence[str] | None = N
 
     Examples
     --------
-    >>> rec = read_record("session/P03/run_001.h5")  # doctest: +SKIP
+    >>> rec = read_record("sessions/P03/comp_001_C1_r2.h5")  # doctest: +SKIP
     >>> rec.attrs["case"], rec["e"].mean()  # doctest: +SKIP
     """
     p = Path(path)
