@@ -682,7 +682,7 @@ def append_identification(
     from app.identify.output import markdown_section, run_identification
     from app.identify.record import IdentifyOptions, parse_window
 
-    records = [Path(an.row["record"]) for an in result.analyses if an.row["included"]]
+    records = [an.path for an in result.analyses if an.row["included"]]
     folder = result.out_dir / "identify"
     section = ["\n## Pilot identification (seed Appendix E, Fig. 16)\n"]
     if records:
