@@ -21,6 +21,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -37,6 +38,7 @@ __all__ = [
     "Attempt",
     "Manifest",
     "RunEntry",
+    "RunStatus",
     "TrainingEntry",
     "manifest_path",
     "now_utc",
@@ -47,13 +49,26 @@ __all__ = [
 FORMAT = "trackexp-session/1"
 MANIFEST_NAME = "session.json"
 
-RUNNING = "running"
-COMPLETE = "complete"
-INVALID = "invalid"
-INCOMPLETE = "incomplete"
-REPEATED = "repeated"
-SKIPPED = "skipped"
-PENDING = "pending"
+
+class RunStatus(StrEnum):
+    """Status of a run or of one attempt; the manifest stores the string."""
+
+    RUNNING = "running"
+    COMPLETE = "complete"
+    INVALID = "invalid"
+    INCOMPLETE = "incomplete"
+    REPEATED = "repeated"
+    SKIPPED = "skipped"
+    PENDING = "pending"
+
+
+RUNNING = RunStatus.RUNNING
+COMPLETE = RunStatus.COMPLETE
+INVALID = RunStatus.INVALID
+INCOMPLETE = RunStatus.INCOMPLETE
+REPEATED = RunStatus.REPEATED
+SKIPPED = RunStatus.SKIPPED
+PENDING = RunStatus.PENDING
 #: a run with one of these statuses is not done again (resume continues after it)
 DONE_STATUSES = frozenset({COMPLETE, INVALID, SKIPPED})
 ATTEMPT_STATUSES = frozenset({RUNNING, COMPLETE, INVALID, INCOMPLETE, REPEATED})
@@ -307,12 +322,17 @@ class Manifest:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str) -> Manifest:
-        """Rebuild from :meth:`to_dict` output.
+        """Rebuild from :meth:`to_dict` output, validated by pydantic against the field types.
+
+        Every value is checked (types, ranges, statuses, unknown keys) and every record
+        name must be a plain ``.h5`` file name inside the session folder (a tampered
+        ``../../victim.h5`` would make resume open, recover or delete a file elsewhere).
 
         Raises
         ------
         UserError
-            When it is not a session manifest this version reads.
+            When it is not a session manifest this version reads (a :class:`ConfigError`
+            "session.json: runs.1.attempts.0.file: malformed session manifest: ...").
         """
         if data.get("format") != FORMAT:
             raise UserError(
