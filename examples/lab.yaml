@@ -11,6 +11,7 @@ loop:
   spin_margin_us: 1500      # sleep until this long before each deadline, then spin, us
   max_catchup_ticks: 3      # a tick later than this many periods is counted as missed
   flush_interval_s: 0.5     # the record is flushed at least this often, s (<= 1: a crash loses less)
+  switch_interval_us: 200.0 # sys.setswitchinterval of the loop process, us (GIL hand-over)
 
 screen:
   mode: offscreen           # offscreen (SDL dummy), window, fullscreen or none
@@ -38,6 +39,8 @@ stick:
   device_rate_hz: 100.0     # the stick's send rate, Hz
   stale_periods: 5          # silent for more than this many device periods: a stale fault
   stale_value: neutral      # input while stale: neutral (0) or hold (last valid value)
+  can_receive: poll         # CAN input: poll the bus inside the tick, or thread (a receive thread)
+  sim_sender: thread        # the simulated stick's CAN sender: thread, or process (its own)
   can:
     profile: j1939-bjm1     # j1939-bjm1, lab, or a YAML mapping file for a user DBC
     interface: virtual      # python-can interface: socketcan, pcan, kvaser, vector, virtual ...
