@@ -29,6 +29,7 @@ from app.record.layout import (
     SCHEMA_VERSION,
     STRING_DATASETS,
     TICK_DATASETS,
+    dataset_info,
 )
 from app.record.lock import RecordLock
 from app.record.superblock import clear_status_flags
@@ -119,7 +120,7 @@ def read_record(path: str | os.PathLike[str], datasets: Sequence[str] | None = N
 
     Examples
     --------
-    >>> rec = read_record("session/P03/run_001.h5")  # doctest: +SKIP
+    >>> rec = read_record("sessions/P03/comp_001_C1_r2.h5")  # doctest: +SKIP
     >>> rec.attrs["case"], rec["e"].mean()  # doctest: +SKIP
     """
     p = Path(path)
@@ -156,6 +157,14 @@ def read_record(path: str | os.PathLike[str], datasets: Sequence[str] | None = N
                     raise RecordError(f"{p}: has no dataset {name!r}")
                 visit(name, f[name])
     return RunRecord(path=p, attrs=attrs, data=data)
+
+
+def _describe(ds: h5py.Dataset, name: str) -> None:
+    """``units`` and ``description`` attributes from the layout (MATLAB and pandas users read
+    them with h5readatt / h5py; set before SWMR starts, which freezes attributes)."""
+    units, description = dataset_info(name)
+    ds.attrs["units"] = units
+    ds.attrs["description"] = description
 
 
 def _attr_value(value: Any) -> Any:
@@ -211,9 +220,12 @@ def write_record(
                     data = {**data, name: []}
             for name, values in data.items():
                 if name in STRING_DATASETS:
-                    f.create_dataset(name, data=np.asarray(list(values), dtype=object), dtype=_STR)
+                    ds = f.create_dataset(
+                        name, data=np.asarray(list(values), dtype=object), dtype=_STR
+                    )
                 else:
-                    f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+                    ds = f.create_dataset(name, data=np.asarray(values, dtype=dtypes.get(name)))
+                _describe(ds, name)
     except BaseException as exc:
         # a failed write leaves nothing behind (a full disk, a bad value)
         partial.unlink(missing_ok=True)
@@ -307,6 +319,8 @@ class RecordWriter:
             self._ds[name] = self._f.create_dataset(
                 name, shape=(0,), maxshape=(None,), chunks=(64,), dtype=_STR
             )
+        for name, ds in self._ds.items():
+            _describe(ds, name)
         self._f.swmr_mode = True
         self._f.flush()
         os.replace(creating, self.partial)

@@ -27,8 +27,9 @@ from typing import Any, Protocol
 from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import UserError
-from app.loop.ring import StateRing
+from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats
+from app.markers.sink import RunMarkers
 from app.record.folders import prepare_out_dir
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
@@ -73,6 +74,8 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: where markers go (app.markers.EventSink, e.g. LSL); None: nowhere
+    markers: Any | None = None
     #: ``watch(recorder, presenter)``: a context manager around the recording, for a live
     #: view of the recorder's running totals (the session's terminal view); None: nothing
     watch: Callable[[Recorder, Any], AbstractContextManager[Any]] | None = None
@@ -226,8 +229,17 @@ def _show_fault(t: float, kind: str, detail: str) -> None:
     print(f"  {_fault_word(kind)} at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
 
 
+#: the ring's event codes as the markers name them
+_EVENT_KINDS = {EV_PRESS: "press", EV_RELEASE: "release", EV_FAULT: "fault"}
+
+
 def _recorder(
-    writer: RecordWriter, ring: StateRing, exp: ExperimentConfig, lab: LabConfig
+    writer: RecordWriter,
+    ring: StateRing,
+    exp: ExperimentConfig,
+    lab: LabConfig,
+    plan: RunPlan,
+    opts: RunOptions,
 ) -> Recorder:
     return Recorder(
         writer,
@@ -236,6 +248,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        markers=RunMarkers(opts.markers, plan, _EVENT_KINDS) if opts.markers is not None else None,
         stall=lab.stall_limits,
     )
 
@@ -370,7 +383,7 @@ def _phases(
     )
     assert writer is not None
     try:
-        rec = _recorder(writer, driver.ring, exp, lab)
+        rec = _recorder(writer, driver.ring, exp, lab, plan, opts)
         stops: list[StopWord] = []
         frame_log: FrameLogLike | None = None
         try:
@@ -484,6 +497,8 @@ def _finish(o: RunOutcome) -> RunResult:
         first = input_faults[0]
         reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
+    if rec.markers is not None:
+        final_attrs.update(rec.markers.finish({"complete": int(complete), "valid": int(valid)}))
     final_attrs.update(
         complete=complete,
         valid=valid,
