@@ -122,12 +122,25 @@ def simulate_batch(coef: LoopCoefficients, forcing: np.ndarray, noise: np.ndarra
             e1 = E[i0 - 1] if i0 - 1 >= 0 else zero
             ein = e0 + fr * (e1 - e0)
         c = Cp[k]
-        u = Kn[k] * r2
-        for j in rng:
-            u = u + c[j] * p[j]
         A = Ad[k]
         b = Bd[k]
-        p = [sum((A[i][j] * p[j] for j in rng), b[i] * ein) for i in rng]
+        if n == 4:
+            # Unrolled (the Pade pilot): same left-to-right order as the general branch, so
+            # both give identical numbers.
+            p0, p1, p2, p3 = p
+            u = Kn[k] * r2 + c[0] * p0 + c[1] * p1 + c[2] * p2 + c[3] * p3
+            a0, a1, a2, a3 = A
+            p = [
+                b[0] * ein + a0[0] * p0 + a0[1] * p1 + a0[2] * p2 + a0[3] * p3,
+                b[1] * ein + a1[0] * p0 + a1[1] * p1 + a1[2] * p2 + a1[3] * p3,
+                b[2] * ein + a2[0] * p0 + a2[1] * p1 + a2[2] * p2 + a2[3] * p3,
+                b[3] * ein + a3[0] * p0 + a3[1] * p1 + a3[2] * p2 + a3[3] * p3,
+            ]
+        else:
+            u = Kn[k] * r2
+            for j in rng:
+                u = u + c[j] * p[j]
+            p = [sum((A[i][j] * p[j] for j in rng), b[i] * ein) for i in rng]
         (a11, _a12), (a21, _a22) = ceA[k]
         b1, b2 = ceB[k]
         x1, x2 = a11 * x1 + b1 * u, x2 + a21 * x1 + b2 * u
