@@ -131,8 +131,9 @@ def test_second_session_in_a_folder_refuses_naming_the_holder(tmp_path: Path) ->
         with pytest.raises(SessionBusy):
             with hold_session(folder):
                 pass
+        assert (folder / SESSION_LOCK_NAME).exists()
     assert not (folder / "session.json").exists()  # the refused one wrote nothing
-    assert (folder / SESSION_LOCK_NAME).exists()
+    assert not (folder / SESSION_LOCK_NAME).exists()  # removed when the holder ends
 
 
 def test_two_concurrent_sessions_never_corrupt_each_other(tmp_path: Path) -> None:

@@ -106,4 +106,4 @@ def run(args: argparse.Namespace) -> int:
     if result.complete:
         return 0
     # the record is kept either way; the status says why the run ended early
-    return {"SIGINT": 130, "SIGTERM": 143}.get(result.stop_word, 1)
+    return {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}.get(result.stop_word, 1)

@@ -124,12 +124,24 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{out}: expected an image name ending in {', '.join(_IMAGE_SUFFIXES)}")
     if not out.parent.is_dir():
         raise UserError(f"{out}: folder {out.parent} does not exist")
+    if out.exists() or out.is_symlink():
+        raise UserError(f"{out}: exists; a snapshot never overwrites a file (choose another name)")
     surface = render_tick(args.record, args.tick)
     import pygame
 
+    # saved under a temporary name, then linked to the final one: a link fails rather than
+    # replace a file that appeared meanwhile, and a failed save leaves nothing
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
     try:
-        pygame.image.save(surface, str(out))
+        pygame.image.save(surface, str(tmp))
+        os.link(tmp, out)
+    except FileExistsError:
+        raise UserError(
+            f"{out}: exists; a snapshot never overwrites a file (choose another name)"
+        ) from None
     except (pygame.error, OSError) as exc:
         raise UserError(f"{out}: cannot write the image ({exc})") from None
+    finally:
+        tmp.unlink(missing_ok=True)
     print(out)
     return 0

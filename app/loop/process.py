@@ -102,6 +102,7 @@ def _main(args: _Args, conn: Connection) -> None:
     # Ctrl-C reaches the whole process group; the main process decides what it means
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal: the main process decides
     # the CAN receiver and sender threads share this interpreter: a short switch
     # interval bounds how long the loop can wait for the GIL when it wakes
     sys.setswitchinterval(_SWITCH_INTERVAL_S)

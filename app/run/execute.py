@@ -129,14 +129,14 @@ def _start_attrs(
 
 @contextmanager
 def _stop_on_signals(stop: Callable[[], None]) -> Iterator[list[str]]:
-    """SIGINT and SIGTERM end the run cleanly (record kept, marked incomplete)."""
+    """SIGINT, SIGTERM and SIGHUP (terminal closed) end the run cleanly (record kept, incomplete)."""
     caught: list[str] = []
 
     def handler(signum: int, _frame: object) -> None:
         caught.append(signal.Signals(signum).name)
         stop()
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield caught
     finally:

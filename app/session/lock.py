@@ -4,7 +4,7 @@ Why: two sessions in one folder each take the other's running attempt for a
 crashed one, run the same runs and overwrite each other's manifest. The lock is
 an ``flock`` on ``<folder>/.session.lock`` (released by the kernel when the
 process dies, so a crashed session never blocks the next); the file says who
-holds it, for the refusal message only.
+holds it, for the refusal message only, and is removed when the session ends.
 """
 
 from __future__ import annotations
@@ -43,22 +43,39 @@ def hold_session(folder: Path) -> Iterator[Path]:
     """
     folder = prepare_out_dir(Path(folder))
     path = folder / SESSION_LOCK_NAME
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
-    try:
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
+            holder = os.pread(fd, 256, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
             if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise
-            holder = os.pread(fd, 256, 0).decode("utf-8", "replace").strip() or "another process"
             raise SessionBusy(
                 f"{folder}: a session is already running in this folder ({holder}); "
                 "wait for it to end, or stop it, before starting another"
             ) from None
+        if _same_file(fd, path):
+            break
+        os.close(fd)  # the holder removed the file between our open and our lock: again
+    try:
         stamp = datetime.now(UTC).isoformat(timespec="seconds")
         text = f"pid {os.getpid()} on {platform.node()} since {stamp}\n"
         os.ftruncate(fd, 0)
         os.pwrite(fd, text.encode("utf-8"), 0)
         yield folder
     finally:
-        os.close(fd)  # drops the lock; the file stays (removing it would race a new holder)
+        # removed while still locked, so that whoever opened it meanwhile sees a dead file
+        if _same_file(fd, path):
+            path.unlink(missing_ok=True)
+        os.close(fd)
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return False
+    fst = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (fst.st_dev, fst.st_ino)

@@ -18,13 +18,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from app.errors import UserError
+from app.record.folders import is_disk_full
 
 __all__ = [
     "DONE_STATUSES",
@@ -327,15 +327,23 @@ def write_manifest(folder: Path, manifest: Manifest) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     manifest.updated_utc = now_utc()
     text = json.dumps(manifest.to_dict(), indent=1, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=".session.", suffix=".json.tmp", dir=folder)
+    # not mkstemp: its 0600 ignores the umask, and session.json must be as readable as the
+    # records next to it
+    tmp = folder / f".session.{os.getpid()}.{os.urandom(4).hex()}.json.tmp"
     try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, manifest_path(folder))
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and is_disk_full(exc):
+            raise UserError(
+                f"{manifest_path(folder)}: disk full while updating the session manifest; "
+                "the previous one is kept (free some space, then resume the session)"
+            ) from None
         raise
     try:
         dir_fd = os.open(folder, os.O_RDONLY)

@@ -69,7 +69,7 @@ WORDS = ("start", "repeat", "skip", "quit")
 #: in --auto a run that ends incomplete this often in a row stops the session
 _MAX_AUTO_FAILURES = 3
 #: stop words of execute_run that mean "the whole session stops", not only this run
-_SESSION_STOPS = ("quit", "SIGINT", "SIGTERM")
+_SESSION_STOPS = ("quit", "SIGINT", "SIGTERM", "SIGHUP")
 
 
 # --------------------------------------------------------------------------- names, seeds
