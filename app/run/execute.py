@@ -153,7 +153,9 @@ def _disk_full(final: Path) -> UserError:
 
 
 def _fault_word(kind: str) -> str:
-    return "loop stall" if kind.startswith("stall_") else "input fault"
+    if kind.startswith("stall_"):
+        return "loop stall"
+    return "loop failure" if kind in ("tick_failed", "loop_failed") else "input fault"
 
 
 def _show_fault(t: float, kind: str, detail: str) -> None:
@@ -180,6 +182,19 @@ def _abandon(writer: RecordWriter) -> None:
         writer.abandon()
     except (OSError, RuntimeError):
         pass
+
+
+def _tick_failed(rec: Recorder, exc: BaseException, dt: float) -> str:
+    """An exception inside a tick ends the run: a fault at the failing tick, the record kept.
+
+    Returns the run's stop word.
+    """
+    rec.drain()  # every tick that completed is in the record
+    last = rec.last_tick
+    t = float(last["t"]) + dt if last is not None else math.nan
+    text = f"{type(exc).__name__}: {exc}"
+    rec.add_faults([t], ["tick_failed"], [text])
+    return "error"
 
 
 def _disk_filled_up(result: RunResult) -> UserError:
@@ -281,7 +296,9 @@ def _finish(
     complete = rec.ticks == n_ticks and not aborted
     reason = ""
     if input_faults:
-        first = input_faults[0]
+        # a failed loop is the reason above all others (its record ends there)
+        failures = [f for f in input_faults if _fault_word(f[1]) == "loop failure"]
+        first = (failures or input_faults)[0]
         reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
     final_attrs.update(
@@ -374,19 +391,25 @@ def _run_fast(
 
         device.drain_stale()
         start = clock.now_ns()
+        failed = ""
         try:
             with (
                 _stop_on_signals(lambda: ring.header.__setitem__(H_STOP, 1)) as caught,
                 gc_paused(collect=False),
             ):
-                run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
+                try:
+                    run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
+                except Exception as exc:
+                    if isinstance(exc, OSError | RuntimeError) and is_disk_full(exc):
+                        raise
+                    failed = _tick_failed(rec, exc, 1.0 / rate)
                 rec.drain()
         except (OSError, RuntimeError) as exc:
             _abandon(writer)
             if is_disk_full(exc):
                 raise _disk_full(final) from None
             raise
-        aborted = bool(caught) or writer.disk_full
+        aborted = bool(caught) or writer.disk_full or bool(failed)
         if frame_every:
             rec.add_frames(flips, frame_ticks)
         result = _finish(
@@ -396,7 +419,7 @@ def _run_fast(
             spec.n_ticks,
             sched.period_ns,
             aborted,
-            "disk full" if writer.disk_full else ",".join(caught),
+            "disk full" if writer.disk_full else (failed or ",".join(caught)),
             None,
             {},
             t0,
@@ -488,7 +511,10 @@ def _run_realtime(
                 raise _disk_full(final) from None
             raise exc
         if lp.error:
-            rec.add_faults([math.nan], ["loop_failed"], [lp.error])
+            rec.drain()
+            last = rec.last_tick
+            t_fail = float(last["t"]) + 1.0 / lab.loop.rate_hz if last is not None else math.nan
+            rec.add_faults([t_fail], ["loop_failed"], [lp.error])
         if writer.disk_full:
             stop_word = "disk full"
         aborted = bool(caught) or bool(stop_word) or bool(lp.error)
