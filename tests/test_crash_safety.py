@@ -133,11 +133,11 @@ def _short_configs() -> tuple[ExperimentConfig, LabConfig]:
     return exp, lab
 
 
-def test_simulated_disk_full_stops_with_message_and_keeps_data(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+def test_simulated_disk_full_is_covered_by_the_reserve(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     class FillingWriter(RecordWriter):
-        """The disk fills up at the second block of ticks (--fast drains 10 s blocks)."""
+        """The disk fills up once, at the second block of ticks (--fast drains 10 s blocks)."""
 
         blocks = 0
 
@@ -149,15 +149,39 @@ def test_simulated_disk_full_stops_with_message_and_keeps_data(
 
     monkeypatch.setattr(execute_mod, "RecordWriter", FillingWriter)
     exp, lab = _short_configs()
-    with pytest.raises(UserError, match="disk filled up") as info:
-        execute_run(RunPlan("pursuit", 0.0, 1, 5.0), exp, lab, tmp_path, RunOptions(fast=True))
-    final = next(tmp_path.glob("*.h5"))
-    assert str(final) in str(info.value)
-    rec = read_record(final)
-    # the reserve file gave the space back: the failed block was written after all
-    assert rec.attrs["complete"] is False and rec.attrs["stop_reason"] == "disk full"
-    assert 2 * 1000 <= rec["t"].shape[0] < 2 * 1000 + 50
+    res = execute_run(RunPlan("pursuit", 0.0, 1, 5.0), exp, lab, tmp_path, RunOptions(fast=True))
+    # the reserve file gave the space back: the failed block was written after all, and the
+    # run was not stopped (issue 13: never while the reserve covers it)
+    rec = read_record(res.path)
+    assert rec.attrs["complete"] is True and rec.attrs["disk_reserve_used"] is True
+    assert rec["t"].shape[0] == 2500
     np.testing.assert_allclose(np.diff(rec["t"]), 0.01, atol=1e-9)
+    assert "covered it, so nothing was lost" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [res.path.name]
+
+
+def test_simulated_disk_full_beyond_the_reserve_stops_with_message_and_keeps_data(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    class FullWriter(RecordWriter):
+        """From the second block of ticks on, the disk stays full."""
+
+        blocks = 0
+
+        def _append_ticks(self, rows: np.ndarray) -> None:
+            FullWriter.blocks += 1
+            if FullWriter.blocks >= 2:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            super()._append_ticks(rows)
+
+    monkeypatch.setattr(execute_mod, "RecordWriter", FullWriter)
+    exp, lab = _short_configs()
+    with pytest.raises(UserError, match="disk full while recording") as info:
+        execute_run(RunPlan("pursuit", 0.0, 1, 5.0), exp, lab, tmp_path, RunOptions(fast=True))
+    partial = next(tmp_path.glob("*.h5.partial"))
+    assert partial.name in str(info.value) and "trackexp recover" in str(info.value)
+    rec = read_record(recover_partial(partial))
+    assert rec.attrs["complete"] is False and rec["t"].shape[0] == 1000
     assert not list(tmp_path.glob("*.reserve")) and not list(tmp_path.glob("*.partial"))
 
 
@@ -214,10 +238,12 @@ def test_real_disk_filling_up_mid_run(tmp_path: Path) -> None:
             except OSError:
                 pass
         _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 2, err
-        assert b"disk filled up" in err and b"Traceback" not in err
+        # the record's own reserve covers the rest of the run: never stopped, nothing lost
+        assert proc.returncode == 0, err
+        assert b"covered it, so nothing was lost" in err and b"Traceback" not in err
         rec = read_record(next(mnt.glob("*.h5")))
-        assert rec.attrs["complete"] is False and rec["t"].shape[0] >= 100
+        assert rec.attrs["complete"] is True and rec.attrs["disk_reserve_used"] is True
+        assert rec["t"].shape[0] == 2500
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -60,7 +60,7 @@ def _leftovers(folder: Path) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from app.errors import RecordError, UserError
-    from app.record.hdf5 import recover_partial
+    from app.record.hdf5 import DiskFullError, recover_partial
     from app.record.layout import PARTIAL_SUFFIX
     from app.record.lock import RecordBusy
 
@@ -84,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
     for f in files:
         try:
             out = recover_partial(f)
+        except DiskFullError:
+            raise  # the disk, not the file: nothing else can be recovered either
         except RecordBusy as exc:
             # a live run's file is never an error of the file: say so and go on
             skipped.append(str(exc))

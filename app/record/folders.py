@@ -6,13 +6,19 @@ import errno
 import os
 from pathlib import Path
 
-from app.errors import UserError
+from app.errors import RecordError, UserError
 
-__all__ = ["disk_full_message", "is_disk_full", "prepare_out_dir"]
+__all__ = ["DiskFullError", "disk_full_message", "is_disk_full", "prepare_out_dir"]
+
+
+class DiskFullError(RecordError):
+    """The disk filled up; what was recorded is kept."""
 
 
 def is_disk_full(exc: BaseException) -> bool:
     """True for ENOSPC / EDQUOT, whether it comes as an OSError or as HDF5's RuntimeError text."""
+    if isinstance(exc, DiskFullError):
+        return True
     if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return True
     text = str(exc)

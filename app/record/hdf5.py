@@ -9,7 +9,6 @@ loses at most the last second.
 
 from __future__ import annotations
 
-import errno
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -20,7 +19,7 @@ import h5py
 import numpy as np
 
 from app.errors import RecordError
-from app.record.folders import is_disk_full
+from app.record.folders import DiskFullError, is_disk_full
 from app.record.layout import (
     EVENT_DATASETS,
     FINAL_SUFFIX,
@@ -57,10 +56,6 @@ FINISHING_SUFFIX = ".finishing"
 #: environment variable of the crash tests: kill this process at a named point of finish()
 TEST_KILL_ENV = "TRACKEXP_TEST_KILL_AT"
 _CHUNK_CACHE_BYTES = 64 * 1024
-
-
-class DiskFullError(RecordError):
-    """The disk filled up; what was recorded is kept."""
 
 
 @dataclass
@@ -283,7 +278,11 @@ class RecordWriter:
         for p in (self.final, self.partial):
             if p.exists():
                 raise FileExistsError(f"{p}: exists; records are never overwritten")
+        #: the run must stop: the disk is full and the reserve is spent
         self.disk_full = False
+        #: the disk filled up and the reserve was given back to cover the rest of the run
+        self.reserve_used = False
+        self.expected_ticks = int(expected_ticks)
         self._reserve(expected_ticks)
         # The file is set up under a third name and becomes the partial file only once it
         # is a complete, flushed SWMR file: a crash during set-up (before anything is
@@ -319,7 +318,8 @@ class RecordWriter:
         # what was recorded can still be written, flushed and closed.
         if expected_ticks <= 0:
             return
-        size = expected_ticks * _TICK_BYTES * 3 // 2 + _RESERVE_OVERHEAD
+        # twice the record: what is still to come plus the final copy finish() makes
+        size = 2 * _bytes_for(expected_ticks) + _RESERVE_OVERHEAD
         try:
             with open(self.reserve, "xb") as f:
                 f.write(b"\0" * size)
@@ -327,7 +327,7 @@ class RecordWriter:
                 os.fsync(f.fileno())
         except OSError as exc:
             self.reserve.unlink(missing_ok=True)
-            if exc.errno == errno.ENOSPC:
+            if is_disk_full(exc):
                 raise DiskFullError(
                     f"{self.final.parent}: not enough free space for the record "
                     f"({size / 1e6:.1f} MB needed); nothing was recorded"
@@ -337,18 +337,61 @@ class RecordWriter:
     def _release_reserve(self) -> None:
         self.reserve.unlink(missing_ok=True)
 
+    def _room_needed(self) -> int:
+        """Bytes the rest of the run and the final copy still need."""
+        try:
+            size = int(self._f.id.get_filesize()) if self._f.id.valid else 0
+        except (OSError, RuntimeError):
+            size = 0
+        rest = max(0, self.expected_ticks - self.n_ticks)
+        return _bytes_for(rest) + size + _RESERVE_OVERHEAD
+
+    def _make_room(self) -> None:
+        """Give the reserve back before the disk runs out under HDF5, or stop the run.
+
+        Why before: once an HDF5 write has failed on a full disk, the file's next
+        flush fails too ("slist already enabled"), so waiting for ENOSPC loses the
+        block. A run is never stopped while its reserve still covers it.
+        """
+        if self.disk_full or self.expected_ticks <= 0:
+            return
+        finishing = not self._f.id.valid or self.n_ticks >= self.expected_ticks
+        try:
+            st = os.statvfs(self.partial.parent)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        need = self._room_needed()
+        if free >= need:
+            return
+        if self.reserve.exists():
+            self._release_reserve()
+            self.reserve_used = True
+        elif not finishing:
+            self.disk_full = True  # someone else took the space: stop while finishing fits
+
     def _guard(self, op: Callable[[], None]) -> None:
-        """Run a write; on a full disk give back the reserve, retry once and remember."""
+        """Run a write; on a full disk give back the reserve and retry once."""
+        self._make_room()
         try:
             op()
+            return
         except (OSError, RuntimeError) as exc:
             if not is_disk_full(exc):
                 raise
-            self.disk_full = True
-            if not self.reserve.exists():
-                raise DiskFullError(f"{self.partial}: disk full ({exc})") from None
+            first = exc
+        if self.reserve.exists():
             self._release_reserve()
-            op()
+            self.reserve_used = True
+            try:
+                op()
+                return
+            except (OSError, RuntimeError) as exc:
+                if not is_disk_full(exc):
+                    raise
+                first = exc
+        self.disk_full = True
+        raise DiskFullError(f"{self.partial}: disk full ({first})") from None
 
     def append_ticks(self, rows: np.ndarray) -> None:
         """Append a block of per-tick rows (a structured array whose fields are dataset paths)."""
@@ -437,11 +480,20 @@ class RecordWriter:
 
     def abandon(self) -> Path:
         """Close without finishing (the partial file stays, for :func:`recover_partial`)."""
-        if self._f.id.valid:
-            self._guard(self._f.flush)
-            self._f.close()
-        self._release_reserve()
+        try:
+            if self._f.id.valid:
+                try:
+                    self._guard(self._f.flush)
+                finally:
+                    self._f.close()
+        finally:
+            self._release_reserve()
         return self.partial
+
+
+def _bytes_for(ticks: int) -> int:
+    """Disk bytes of ``ticks`` ticks in a record (chunk and index overhead included)."""
+    return ticks * _TICK_BYTES * 3 // 2
 
 
 def _test_kill_point(name: str) -> None:

@@ -22,6 +22,7 @@ import os
 from pathlib import Path
 
 from app.errors import RecordError, UserError
+from app.record.folders import DiskFullError, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
 
 __all__ = [
@@ -98,7 +99,7 @@ class RecordLock:
         """
         lock = lock_name(Path(record))
         final = lock.with_name(lock.name[: -len(LOCK_SUFFIX)])
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        fd = _open(lock, os.O_RDWR | os.O_CREAT)
         got = _try_lock(fd)
         if not got:
             pid = _read_pid(fd)
@@ -152,8 +153,22 @@ def _same_file(fd: int, path: Path) -> bool:
 
 
 def _write_pid(fd: int) -> None:
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+    # the pid is for messages only: a full disk must not stop the lock from working
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+
+
+def _open(path: Path, flags: int) -> int:
+    try:
+        return os.open(path, flags | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise DiskFullError(f"{path.parent}: disk full; nothing was changed") from None
+        raise
 
 
 def locked_by(record: Path) -> int | None:
@@ -200,7 +215,7 @@ def reserve_record(out_dir: Path, stem: str, limit: int = 10_000) -> RecordLock:
             continue
         lock = lock_name(final)
         try:
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+            fd = _open(lock, os.O_RDWR | os.O_CREAT | os.O_EXCL)
         except FileExistsError:
             try:  # a lock file left by a crash is free; a live one is someone else's name
                 taken = RecordLock.acquire(final)

@@ -22,7 +22,7 @@ from typing import Any
 
 from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
-from app.errors import UserError
+from app.errors import RecordError, UserError
 from app.loop.clock import VirtualClock
 from app.loop.process import LoopProcess
 from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
@@ -180,7 +180,7 @@ def _abandon(writer: RecordWriter) -> None:
     """Leave the partial file for ``trackexp recover``, even if closing it fails too."""
     try:
         writer.abandon()
-    except (OSError, RuntimeError):
+    except (OSError, RuntimeError, RecordError):
         pass
 
 
@@ -195,6 +195,19 @@ def _tick_failed(rec: Recorder, exc: BaseException, dt: float) -> str:
     text = f"{type(exc).__name__}: {exc}"
     rec.add_faults([t], ["tick_failed"], [text])
     return "error"
+
+
+def _disk_outcome(result: RunResult, reserve_used: bool) -> None:
+    """Say what a full disk did: stopped the run (an error), or only used the reserve."""
+    if result.stop_word == "disk full":
+        raise _disk_filled_up(result)
+    if reserve_used:
+        print(
+            f"note: the disk filled up during the run; the space reserved for {result.path} "
+            "covered it, so nothing was lost. Free some space before the next run.",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _disk_filled_up(result: RunResult) -> UserError:
@@ -373,11 +386,13 @@ def _run_fast(
         frame_every = max(1, round(rate / opts.fast_frame_hz)) if presenter is not None else 0
         flips: list[int] = []
         frame_ticks: list[int] = []
+        stopped_for_disk: list[int] = []
 
         def idle(k: int) -> None:
             if (k + 1) % drain_every == 0:
                 rec.drain()
-                if writer.disk_full:
+                if writer.disk_full and not ring.header[H_STOP]:
+                    stopped_for_disk.append(k)
                     ring.header[H_STOP] = 1
             if frame_every and (k + 1) % frame_every == 0:
                 row = ring.newest()
@@ -400,16 +415,17 @@ def _run_fast(
                 try:
                     run_ticks(task, sched, start, time.perf_counter_ns, idle, 1)
                 except Exception as exc:
-                    if isinstance(exc, OSError | RuntimeError) and is_disk_full(exc):
+                    if is_disk_full(exc):
                         raise
                     failed = _tick_failed(rec, exc, 1.0 / rate)
                 rec.drain()
-        except (OSError, RuntimeError) as exc:
+        except (OSError, RuntimeError, RecordError) as exc:
             _abandon(writer)
             if is_disk_full(exc):
                 raise _disk_full(final) from None
             raise
-        aborted = bool(caught) or writer.disk_full or bool(failed)
+        disk_stop = bool(stopped_for_disk)
+        aborted = bool(caught) or disk_stop or bool(failed)
         if frame_every:
             rec.add_frames(flips, frame_ticks)
         result = _finish(
@@ -419,14 +435,13 @@ def _run_fast(
             spec.n_ticks,
             sched.period_ns,
             aborted,
-            "disk full" if writer.disk_full else (failed or ",".join(caught)),
+            "disk full" if disk_stop else (failed or ",".join(caught)),
             None,
             {},
             t0,
-            {"overruns": sched.overruns},
+            {"overruns": sched.overruns, "disk_reserve_used": writer.reserve_used},
         )
-        if writer.disk_full:
-            raise _disk_filled_up(result)
+        _disk_outcome(result, writer.reserve_used)
         if presenter is not None:
             presenter.show_score(result.rmse_deg, 0.0, True)
         return result
@@ -473,6 +488,7 @@ def _run_realtime(
         thread.start()
         stop_word = ""
         frame_log = None
+        disk_stop = False
         # the main process renders and records: a full collection here would drop frames
         with _stop_on_signals(lp.stop) as caught, gc_paused(disable=False):
             lp.go()
@@ -494,11 +510,13 @@ def _run_realtime(
                     source,
                     lambda: lp.finished() or thread.error is not None or writer.disk_full,
                 )
+                disk_stop = writer.disk_full and not lp.finished()
                 if frame_log.aborted:
                     stop_word = frame_log.stop_word
                     lp.stop()
             while not lp.finished():
                 if thread.error is not None or writer.disk_full:
+                    disk_stop = disk_stop or writer.disk_full
                     lp.stop()
                 time.sleep(0.02)
         lp.join()
@@ -515,7 +533,7 @@ def _run_realtime(
             last = rec.last_tick
             t_fail = float(last["t"]) + 1.0 / lab.loop.rate_hz if last is not None else math.nan
             rec.add_faults([t_fail], ["loop_failed"], [lp.error])
-        if writer.disk_full:
+        if disk_stop:
             stop_word = "disk full"
         aborted = bool(caught) or bool(stop_word) or bool(lp.error)
         result = _finish(
@@ -529,11 +547,13 @@ def _run_realtime(
             frame_log,
             lp.realtime_report,
             t0,
-            {"overruns": int(lp.summary.get("overruns", 0))},
+            {
+                "overruns": int(lp.summary.get("overruns", 0)),
+                "disk_reserve_used": writer.reserve_used,
+            },
         )
-        disk_full, writer = writer.disk_full, None
-        if disk_full:
-            raise _disk_filled_up(result)
+        reserve_used, writer = writer.reserve_used, None
+        _disk_outcome(result, reserve_used)
         if presenter is not None:
             presenter.show_score(result.rmse_deg, lab.screen.score_hold_s, opts.auto)
         return result

@@ -19,7 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from app.errors import UserError
-from app.record.folders import prepare_out_dir
+from app.record.folders import is_disk_full, prepare_out_dir
 
 __all__ = ["SESSION_LOCK_NAME", "SessionBusy", "hold_session"]
 
@@ -62,8 +62,12 @@ def hold_session(folder: Path) -> Iterator[Path]:
     try:
         stamp = datetime.now(UTC).isoformat(timespec="seconds")
         text = f"pid {os.getpid()} on {platform.node()} since {stamp}\n"
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, text.encode("utf-8"), 0)
+        try:  # who holds it is for the message only; a full disk must not stop the lock
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, text.encode("utf-8"), 0)
+        except OSError as exc:
+            if not is_disk_full(exc):
+                raise
         yield folder
     finally:
         # removed while still locked, so that whoever opened it meanwhile sees a dead file
