@@ -214,3 +214,21 @@ def test_partial_killed_while_open_for_write_is_recovered(tmp_path: Path) -> Non
     assert rec["t"].shape == (300,) and rec.attrs["complete"] is False
     np.testing.assert_array_equal(rec["t"], _rows(300)["t"])
     assert sorted(x.name for x in tmp_path.iterdir()) == ["run.h5"]
+
+
+def test_analyze_names_a_partial_that_is_still_recording(tmp_path: Path) -> None:
+    cli(*run_args(tmp_path, G="5.88", realization="4", fast=True, extra=SHORT))
+    lock = reserve_record(tmp_path, "live")
+    try:
+        w = RecordWriter(lock.final, _attrs(), expected_ticks=100)
+        w.append_ticks(_rows(20))
+        w.flush()
+        p = cli("analyze", str(tmp_path), "--out", str(tmp_path / "rep"), "--no-plots")
+        note = f"{w.partial}: recording in progress by pid {os.getpid()} (not read)"
+        assert note in p.stderr
+        report = (tmp_path / "rep" / "report.md").read_text()
+        assert f"`{w.partial}` (recording in progress by pid {os.getpid()})" in report
+        assert w.partial.exists() and w.reserve.exists()
+        w.finish({"complete": True})
+    finally:
+        lock.release()
