@@ -7,6 +7,7 @@ error; we only translate its report into "file: key: expected").
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 from collections.abc import Mapping
@@ -17,10 +18,18 @@ import yaml
 from pydantic import TypeAdapter, ValidationError
 
 from app.errors import ConfigError
+from hardware.yamlio import YamlFileError, load_yaml_text, read_yaml_file
 
 T = TypeVar("T")
 
-__all__ = ["dump_yaml", "load_config", "parse_override", "read_yaml_mapping", "to_plain"]
+__all__ = [
+    "dump_yaml",
+    "load_config",
+    "parse_override",
+    "read_yaml_mapping",
+    "to_plain",
+    "validate_mapping",
+]
 
 
 def read_yaml_mapping(path: Path, what: str = "a YAML configuration file") -> dict[str, Any]:
@@ -29,22 +38,13 @@ def read_yaml_mapping(path: Path, what: str = "a YAML configuration file") -> di
     Every configuration-like file of the application (experiment, lab file,
     run-table definition, analysis definitions) is read here, so all of them
     fail the same way: a :class:`ConfigError` naming the file, the line and
-    what was expected.
+    what was expected. A key given twice in one mapping is an error, and so is
+    text that is not UTF-8 (see :mod:`hardware.yamlio`).
     """
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", f"no such file; expected {what}") from None
-    except OSError as exc:
-        raise ConfigError(str(path), "", f"cannot be read ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(path), where, f"malformed YAML: {exc.problem}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "", f"malformed YAML: {exc}") from None
+        data = read_yaml_file(path, what)
+    except YamlFileError as exc:
+        raise ConfigError(exc.source, exc.key, exc.expected) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -75,14 +75,42 @@ def _nest(dotted: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _default_sections(
+    cls: type[Any], data: dict[str, Any], dotted: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``data`` with each section a dotted override reaches filled in from the defaults.
+
+    Why: ``--set experiment.dyn1.Kc=10`` changes one value of a section whose fields have
+    no defaults of their own (``dyn1`` and ``dyn2`` differ); without this, the section
+    would be rebuilt from the one key and fail with "dyn1.wb: field required".
+    """
+    try:
+        base = to_plain(cls())
+    except Exception:  # a class without defaults: nothing to fill in
+        return data
+    out = copy.deepcopy(data)
+    for key in dotted:
+        node: Any = out
+        ref: Any = base
+        for part in key.split(".")[:-1]:
+            if not isinstance(ref, dict) or not isinstance(ref.get(part), dict):
+                break
+            if not isinstance(node, dict):
+                break
+            if part not in node:
+                node[part] = copy.deepcopy(ref[part])
+            node, ref = node[part], ref[part]
+    return out
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """Parse ``key.sub=value`` (value read as YAML) from a ``--set`` flag."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise ConfigError("--set", text, "expected KEY=VALUE, e.g. loop.rate_hz=500")
     try:
-        return key.strip(), yaml.safe_load(value)
-    except yaml.YAMLError:
+        return key.strip(), load_yaml_text(value, "--set")
+    except YamlFileError:
         raise ConfigError("--set", key, f"value {value!r} is not valid YAML") from None
 
 
@@ -94,6 +122,10 @@ def _describe(error: Mapping[str, Any]) -> tuple[str, str]:
     msg = error["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
+    if kind == "value_error" and msg.startswith("@"):
+        # a model validator's message that belongs to one field: "@field: expected"
+        field, _, msg = msg[1:].partition(": ")
+        loc = f"{loc}.{field}" if loc else field
     if "input" in error and kind not in ("missing", "value_error"):
         got = error["input"]
         if not isinstance(got, (dict, list)):
@@ -131,9 +163,9 @@ def load_config(
         src = str(path)
         data = read_yaml_mapping(Path(path))
     if overrides:
-        data = _merge(data, _nest(overrides))
+        data = _merge(_default_sections(cls, data, overrides), _nest(overrides))
     try:
-        return TypeAdapter(cls).validate_python(data)
+        return _adapter(cls).validate_python(data)
     except ValidationError as exc:
         first = exc.errors()[0]
         key, expected = _describe(first)
@@ -142,10 +174,35 @@ def load_config(
             k == key or k.startswith(top + ".") or k == top for k in overrides
         )
         where = "command line" if from_flags and path is None else src
-        more = exc.error_count() - 1
-        if more:
-            expected += f" (and {more} more error{'s' if more > 1 else ''})"
-        raise ConfigError(where, key, expected) from None
+        raise ConfigError(where, key, expected + _more(exc)) from None
+
+
+def _adapter(cls: type[T]) -> TypeAdapter[T]:
+    return TypeAdapter(cls)
+
+
+def _more(exc: ValidationError) -> str:
+    more = exc.error_count() - 1
+    return f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+
+
+def validate_mapping(cls: type[T], data: Mapping[str, Any], source: str) -> T:
+    """Validate a mapping (parsed YAML, JSON) into the pydantic dataclass ``cls``.
+
+    The one validation mechanism of configuration-like data: the experiment, the lab file,
+    the analysis definitions and the run-table definition all go through pydantic and fail
+    as "source: key: expected".
+
+    Raises
+    ------
+    ConfigError
+        The first problem, naming ``source``, the dotted key and what was expected.
+    """
+    try:
+        return _adapter(cls).validate_python(dict(data))
+    except ValidationError as exc:
+        key, expected = _describe(exc.errors()[0])
+        raise ConfigError(source, key, expected + _more(exc)) from None
 
 
 def to_plain(value: Any) -> Any:

@@ -20,10 +20,14 @@ False and the caller paces.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 import time
+import warnings
 from collections.abc import Callable
 from types import TracebackType
+from typing import Any
 
 import pygame
 
@@ -63,6 +67,99 @@ def _refresh_rate(monitor: int, window_open: bool, nominal_hz: float) -> float:
     if 0 <= monitor < len(rates) and rates[monitor] > 0:
         return float(rates[monitor])
     return float(nominal_hz)
+
+
+def _sdl() -> ctypes.CDLL | None:
+    """The SDL2 library pygame runs on (already loaded in this process), or None."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as f:
+            paths = {line.split()[-1] for line in f if "/libSDL2-2" in line}
+    except OSError:
+        paths = set()
+    for path in sorted(paths):
+        try:
+            return ctypes.CDLL(path)
+        except OSError:
+            continue
+    return None
+
+
+def _centre_with_decoration(monitor: int) -> tuple[int, int, int, int] | None:
+    """Put the window's frame -- client area plus the window manager's decoration -- at
+    the centre of ``monitor``.
+
+    SDL centres the client area and the window manager then hangs its title bar above it,
+    so the whole window sits lower than centre by the title bar's height. Returns the
+    decoration ``(top, left, bottom, right)`` in px, or None when it cannot tell (no SDL
+    symbols, no window manager: nothing moved).
+    """
+    sdl = _sdl()
+    if sdl is None:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            win = pygame.Window.from_display_module()
+        sdl.SDL_GetWindowFromID.restype = ctypes.c_void_p
+        ptr = sdl.SDL_GetWindowFromID(ctypes.c_uint32(win.id))
+        if not ptr:
+            return None
+        border = [ctypes.c_int(0) for _ in range(4)]
+        if sdl.SDL_GetWindowBordersSize(ctypes.c_void_p(ptr), *map(ctypes.byref, border)) != 0:
+            return None
+        top, left, bottom, right = (b.value for b in border)
+        rect = (ctypes.c_int * 4)()
+        if sdl.SDL_GetDisplayBounds(ctypes.c_int(monitor), rect) != 0:
+            return None
+        dx, dy, dw, dh = rect
+        w, h = win.size
+        frame_w, frame_h = w + left + right, h + top + bottom
+        win.position = (dx + (dw - frame_w) // 2 + left, dy + (dh - frame_h) // 2 + top)
+        return top, left, bottom, right
+    except (AttributeError, OSError, pygame.error, ValueError):
+        return None
+
+
+#: the C callback handed to Xlib (kept referenced: Xlib holds only a raw pointer) and the
+#: screen it reports to. Module state because Xlib's handler is per process, not per
+#: window; there is at most one open SDL display per process.
+_XIO: dict[str, Any] = {}
+
+
+def _x_connection_lost(_display: int) -> int:
+    screen = _XIO.get("screen")
+    sys.stderr.write(
+        "trackexp: the display's X connection was lost (X server gone, or the window "
+        "killed); stopping the run\n"
+    )
+    sys.stderr.flush()
+    if screen is not None:
+        for callback in list(screen.on_lost):
+            try:
+                callback()
+            except BaseException as exc:  # Xlib exits next: report, run the others
+                sys.stderr.write(f"trackexp: while stopping after the X connection loss: {exc!r}\n")
+    sys.stderr.flush()
+    return 0  # Xlib ends the process when this returns
+
+
+def _watch_x_connection(screen: Screen) -> None:
+    """Run ``screen.on_lost`` before Xlib ends the process on a lost X connection.
+
+    Xlib's default handler prints "XIO: fatal IO error" and calls ``exit()``: no Python
+    clean-up runs, the record's disk reserve and the shared-memory ring stay behind.
+    """
+    _XIO["screen"] = screen
+    if "handler" in _XIO:
+        return
+    try:
+        x11 = ctypes.CDLL("libX11.so.6")
+    except OSError:
+        return
+    handler = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)(_x_connection_lost)
+    x11.XSetIOErrorHandler.restype = ctypes.c_void_p
+    x11.XSetIOErrorHandler(handler)
+    _XIO["handler"] = handler
 
 
 def describe_monitors() -> list[dict[str, int | str]]:
@@ -123,6 +220,8 @@ class Screen:
         self.monitor = monitor
         self._clock_ns = clock_ns
         self._open = True
+        #: called (in order) when the X connection is lost, just before the process ends
+        self.on_lost: list[Callable[[], None]] = []
 
     @classmethod
     def open(
@@ -166,6 +265,11 @@ class Screen:
         size = (geom.screen_w, geom.screen_h)
         if mode == "offscreen":
             os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        else:
+            # WM_CLASS "trackexp" (pygame's import sets the script's name, "__main__.py"):
+            # window-manager rules and `xdotool search --class trackexp` find the
+            # participant's window by it
+            os.environ["SDL_VIDEO_X11_WMCLASS"] = "trackexp"
         try:
             pygame.display.init()
         except pygame.error as exc:
@@ -221,11 +325,16 @@ class Screen:
         pygame.display.set_caption(caption)
         if mode == "fullscreen":
             pygame.mouse.set_visible(False)
+        elif pygame.display.get_driver() == "x11":
+            _centre_with_decoration(monitor)
         # The dummy driver "grants" vsync but never waits: only trust it on a real driver.
         if pygame.display.get_driver() in ("dummy", "offscreen"):
             got_vsync = False
         hz = _refresh_rate(monitor, True, nominal_hz)
-        return cls(mode, geom, surface, hz, got_vsync, monitor, clock_ns)
+        screen = cls(mode, geom, surface, hz, got_vsync, monitor, clock_ns)
+        if pygame.display.get_driver() == "x11":
+            _watch_x_connection(screen)
+        return screen
 
     @property
     def surface(self) -> pygame.Surface:
@@ -279,6 +388,8 @@ class Screen:
         """Close the window and shut the display module down (idempotent)."""
         if self._open:
             self._open = False
+            if _XIO.get("screen") is self:
+                _XIO.pop("screen")
             if self.mode == "fullscreen" and pygame.display.get_init():
                 pygame.mouse.set_visible(True)
             pygame.display.quit()
