@@ -173,7 +173,9 @@ class Recorder:
             for fault in new:
                 self.on_fault(*fault)
 
-    def add_frames(self, flip_ns: np.ndarray, tick: np.ndarray) -> None:
+    def add_frames(
+        self, flip_ns: np.ndarray | Sequence[int], tick: np.ndarray | Sequence[int]
+    ) -> None:
         with self._lock:
             self.writer.append("frames/flip_ns", np.asarray(flip_ns, dtype=np.int64))
             self.writer.append("frames/tick", np.asarray(tick, dtype=np.int64))
