@@ -14,6 +14,7 @@ from app.loop.ring import StateRing
 from app.loop.scheduler import Tick
 from app.loop.task import TrackingTask
 from app.record.hdf5 import read_record
+from app.run import drivers as drivers_mod
 from app.run import execute as execute_mod
 from app.run.build import loop_parts
 from app.run.execute import RunOptions, execute_run
@@ -59,22 +60,22 @@ def _check(tmp_path: Path, res: execute_mod.RunResult) -> None:
 
 
 def test_exception_in_a_fast_tick(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real = execute_mod.build_task
+    real = drivers_mod.build_task
 
     def build(*args: Any, **kwargs: Any) -> TrackingTask:
         task = real(*args, **kwargs)
         task.__class__ = _Failing
         return task
 
-    monkeypatch.setattr(execute_mod, "build_task", build)
+    monkeypatch.setattr(drivers_mod, "build_task", build)
     exp, lab = _configs()
     res = execute_run(
         RunPlan("compensatory", 0.0, 1, 5.0), exp, lab, tmp_path, RunOptions(fast=True)
     )
     _check(tmp_path, res)
-    assert res.stop_word == "error"
+    assert res.stops == (execute_mod.StopWord.ERROR,)
     rec = read_record(res.path)
-    assert list(rec["faults/kind"]) == ["tick_failed"]
+    assert list(rec["faults/kind"]) == ["loop_failed"]
     assert rec["faults/t"][0] == pytest.approx((FAIL_AT - 500) / 100)
 
 
@@ -82,7 +83,7 @@ def test_exception_in_a_realtime_tick(tmp_path: Path, monkeypatch: pytest.Monkey
     def builder(*args: Any) -> LoopBuilder:
         return LoopBuilder(f"{__name__}:failing_parts", args)
 
-    monkeypatch.setattr(execute_mod, "loop_builder", builder)
+    monkeypatch.setattr(drivers_mod, "loop_builder", builder)
     exp, lab = _configs()
     res = execute_run(RunPlan("compensatory", 0.0, 1, 5.0), exp, lab, tmp_path, RunOptions())
     _check(tmp_path, res)

@@ -152,3 +152,10 @@ def test_import_contracts_hold() -> None:
         pytest.skip("lint-imports not installed")
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert "broken" not in proc.stdout.lower().split("contracts:")[-1].split(",")[0]
+
+
+def test_column_names_are_the_layouts() -> None:
+    from app.record.layout import TICK_DATASETS, Col
+
+    names = {v for k, v in vars(Col).items() if k.isupper()}
+    assert names == set(TICK_DATASETS)

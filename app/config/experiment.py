@@ -100,6 +100,40 @@ class PilotConfig:
     dM_spread_s: SecondsOrZero = 0.0
     G_pilot: GainOrZero = 0.0
     press_duration_s: Annotated[float, Field(gt=0, le=60)] = 0.3
+    #: which pilot: "experiment" (the seed's identified participants, Appendix E, with a
+    #: derived DYN2 pilot and the identified VAF as remnant) or "var" (Table 1, the seed's
+    #: simulation pilot; w_nm, z_nm, dyn*_w_c, dyn*_tau_e and P_n above apply to it)
+    parameter_set: Literal["var", "experiment"] = "experiment"
+    #: "perceived": the participant presses when it notices the change in what it sees,
+    #: then adapts; "scheduled": press and adaptation at M + dM_s (the seed's simulations)
+    detection: Literal["perceived", "scheduled"] = "perceived"
+    #: perceived detection: population mean thresholds in units of the participant's own
+    #: running spread of the perceived e and de/dt, and their spread between participants
+    detect_k_e: Annotated[float, Field(gt=0, le=100)] = 3.8
+    detect_k_de: Annotated[float, Field(gt=0, le=100)] = 4.8
+    detect_k_spread: Annotated[float, Field(ge=0, le=100)] = 0.4
+    #: pursuit only: threshold on the mismatch between the seen rate of y and the rate the
+    #: participant's internal DYN1 model predicts from its stick (fraction of the seen rate's
+    #: running RMS), mean and spread between participants
+    detect_k_y: Annotated[float, Field(gt=0, le=100)] = 2.5
+    detect_k_y_spread: Annotated[float, Field(ge=0, le=100)] = 0.5
+    #: reaction time from noticing to pressing: population mean and spread between
+    #: participants [s], per-run coefficient of variation (lognormal)
+    reaction_time_s: Annotated[float, Field(gt=0, le=60)] = 0.8
+    reaction_time_spread_s: Annotated[float, Field(ge=0, le=60)] = 0.15
+    reaction_time_cv: Annotated[float, Field(ge=0, le=10)] = 0.3
+    #: perceptual lag of e [s] and memory of the running spread [s]
+    perception_tau_s: Annotated[float, Field(gt=0, le=10)] = 0.1
+    spread_memory_s: Seconds = 15.0
+    #: adaptation sigmoid centred this long after the press [s]
+    adapt_delay_s: SecondsOrZero = 0.5
+    #: spread between participants of ln K_p and of tau_e [s]
+    gain_spread: Annotated[float, Field(ge=0, le=10)] = 0.12
+    delay_spread_s: Annotated[float, Field(ge=0, le=1)] = 0.015
+    #: pursuit feedforward K_ff H_CE^-1 e^(-s tau) / (T s + 1)^2 on the visible target
+    feedforward_gain: Annotated[float, Field(ge=0, le=10)] = 0.1
+    feedforward_delay_s: Annotated[float, Field(ge=0, le=10)] = 0.2
+    feedforward_filter_s: Annotated[float, Field(gt=0, le=10)] = 0.3
 
 
 @dataclass(frozen=True, config=_STRICT)

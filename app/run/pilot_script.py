@@ -10,6 +10,7 @@ from app.loop.ring import StateRing
 from app.loop.runner import run_ticks
 from app.loop.scheduler import Scheduler
 from app.loop.task import TaskSpec, TrackingTask
+from app.record.layout import Col
 from app.run.build import build_ce, build_forcing
 from app.stick.simulated import SimulatedStick, build_pilot
 
@@ -44,7 +45,7 @@ class PilotScript:
             raise ValueError(f"rate_hz {rate_hz}: expected a positive whole number of Hz")
         spec = TaskSpec(rate, run_in_s, exp.measurement_s, exp.max_deflection_deg)
         # the stick samples every tick: the script is the device, its rate is the sender's
-        stick = SimulatedStick(build_pilot(exp, G, realization, rate_hz, seed), rate_hz)
+        stick = SimulatedStick(build_pilot(exp, G, realization, rate_hz, seed, display), rate_hz)
         ring = StateRing.local(spec.n_ticks + 1, 64)
         task = TrackingTask(
             spec, build_forcing(exp, realization, run_in_s), build_ce(exp, G), stick, ring
@@ -52,8 +53,8 @@ class PilotScript:
         run_ticks(task, Scheduler(VirtualClock(0), rate), 0, lambda: 0)
         n = spec.n_ticks
         self.rate_hz = rate_hz
-        self.angles: np.ndarray = ring.cols["u"][:n].copy()
-        self.pressed: np.ndarray = ring.cols["button"][:n].astype(bool)
+        self.angles: np.ndarray = ring.cols[Col.U][:n].copy()
+        self.pressed: np.ndarray = ring.cols[Col.BUTTON][:n].astype(bool)
 
     def value(self, t: float) -> tuple[float, bool]:
         k = int(t * self.rate_hz)
