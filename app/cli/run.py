@@ -120,5 +120,5 @@ def run(args: argparse.Namespace) -> int:
     if result.complete:
         return 0
     # the record is kept either way; the status says why the run ended early
-    codes = {StopWord.SIGINT: 130, StopWord.SIGTERM: 143}
+    codes = {StopWord.SIGINT: 130, StopWord.SIGTERM: 143, StopWord.SIGHUP: 129}
     return next((codes[w] for w in result.stops if w in codes), 1)

@@ -26,7 +26,7 @@ from typing import Any, Protocol
 
 from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
-from app.errors import UserError
+from app.errors import RecordError, UserError
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats
 from app.markers.sink import RunMarkers
@@ -58,7 +58,9 @@ class StopWord(StrEnum):
     SKIP = "skip"  # s at the ready screen
     SIGINT = "SIGINT"
     SIGTERM = "SIGTERM"
+    SIGHUP = "SIGHUP"  # the terminal was closed
     DISK_FULL = "disk full"
+    ERROR = "error"  # an exception inside a tick
 
 
 #: faults that say something about the run but do not invalidate its input
@@ -198,14 +200,14 @@ def _start_attrs(
 
 @contextmanager
 def _stop_on_signals(stop: Callable[[], None]) -> Iterator[list[StopWord]]:
-    """SIGINT and SIGTERM end the run cleanly (record kept, marked incomplete)."""
+    """SIGINT, SIGTERM and SIGHUP (terminal closed) end the run cleanly (record kept, incomplete)."""
     caught: list[StopWord] = []
 
     def handler(signum: int, _frame: object) -> None:
         caught.append(StopWord(signal.Signals(signum).name))
         stop()
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield caught
     finally:
@@ -222,7 +224,9 @@ def _disk_full(final: Path) -> UserError:
 
 
 def _fault_word(kind: str) -> str:
-    return "loop stall" if kind.startswith("stall_") else "input fault"
+    if kind.startswith("stall_"):
+        return "loop stall"
+    return "loop failure" if kind == "loop_failed" else "input fault"
 
 
 def _show_fault(t: float, kind: str, detail: str) -> None:
@@ -257,8 +261,21 @@ def _abandon(writer: RecordWriter) -> None:
     """Leave the partial file for ``trackexp recover``, even if closing it fails too."""
     try:
         writer.abandon()
-    except (OSError, RuntimeError):
+    except (OSError, RuntimeError, RecordError):
         pass
+
+
+def _disk_outcome(result: RunResult, reserve_used: bool) -> None:
+    """Say what a full disk did: stopped the run (an error), or only used the reserve."""
+    if StopWord.DISK_FULL in result.stops:
+        raise _disk_filled_up(result)
+    if reserve_used:
+        print(
+            f"note: the disk filled up during the run; the space reserved for {result.path} "
+            "covered it, so nothing was lost. Free some space before the next run.",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _disk_filled_up(result: RunResult) -> UserError:
@@ -403,15 +420,21 @@ def _phases(
                         driver.stop()
                 driver.wait()
                 driver.end()  # inside the watch: it shows the run's final totals
+                rec.drain()  # everything the loop published, before deciding how the run ended
         except Exception as exc:
             _abandon(writer)
             writer = None
             if is_disk_full(exc):
                 raise _disk_full(final) from None
             raise
+        n_ticks = task_spec(exp, lab, plan).n_ticks
         if driver.error:
-            rec.add_faults([math.nan], ["loop_failed"], [driver.error])
-        if writer.disk_full:
+            # at the tick that failed: the one after the last recorded
+            last = rec.last_tick
+            t_fail = float(last["t"]) + driver.period_ns * 1e-9 if last is not None else math.nan
+            rec.add_faults([t_fail], ["loop_failed"], [driver.error])
+            stops.append(StopWord.ERROR)
+        if writer.disk_full and rec.ticks < n_ticks:  # stopped for the disk, not only warned
             stops = [StopWord.DISK_FULL]
         outcome = RunOutcome(
             plan=plan,
@@ -427,12 +450,11 @@ def _phases(
             overruns=driver.overruns,
         )
         result = _finish(outcome)
-        disk_full, writer = writer.disk_full, None
+        reserve_used, writer = writer.reserve_used, None
     finally:
         if writer is not None:
             _abandon(writer)
-    if disk_full:
-        raise _disk_filled_up(result)
+    _disk_outcome(result, reserve_used)
     # -- score
     if presenter is not None:
         presenter.show_score(
@@ -494,7 +516,9 @@ def _finish(o: RunOutcome) -> RunResult:
     complete = rec.ticks == o.n_ticks and not o.aborted
     reason = ""
     if input_faults:
-        first = input_faults[0]
+        # a failed loop is the reason above all others (its record ends there)
+        failures = [f for f in input_faults if _fault_word(f[1]) == "loop failure"]
+        first = (failures or input_faults)[0]
         reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
     if rec.markers is not None:
@@ -518,6 +542,7 @@ def _finish(o: RunOutcome) -> RunResult:
         stop_reason=",".join(o.stops),
         end_time_utc=datetime.now(UTC).isoformat(timespec="microseconds"),
         overruns=o.overruns,
+        disk_reserve_used=o.writer.reserve_used,
         **{f"rt_{k}": v for k, v in o.realtime.items()},
     )
     path = o.writer.finish(final_attrs)
