@@ -33,7 +33,14 @@ def test_fast_run_writes_exactly_one_record_with_the_layout(tmp_path: Path) -> N
             G="2.94",
             realization="3",
             fast=True,
-            extra=["--participant", "7", "--seed", "4"],
+            extra=[
+                "--participant",
+                "7",
+                "--seed",
+                "4",
+                "--set",
+                "experiment.pilot.detection=scheduled",
+            ],
         )
     )
     files = list(tmp_path.iterdir())
@@ -60,7 +67,7 @@ def test_fast_run_writes_exactly_one_record_with_the_layout(tmp_path: Path) -> N
     # the CE starts at rest and the gain moves from 15 to 2 around M = 35 s
     assert rec["y"][0] == 0.0
     assert rec["Kc"][0] == pytest.approx(15.0) and rec["Kc"][-1] == pytest.approx(2.0, abs=1e-6)
-    # the simulated pilot presses once, at M_pilot = M + dM
+    # the scheduled simulated pilot presses once, at M_pilot = M + dM
     assert list(rec["events/button_press_t"]) == pytest.approx([38.0], abs=0.011)
     assert len(rec["events/button_release_t"]) == 1
     # the score is the RMSE of e over the measurement window
