@@ -389,7 +389,8 @@ def _phases(
                         stops.append(StopWord(frame_log.stop_word))
                         driver.stop()
                 driver.wait()
-            driver.end()
+                # inside the watch: the live view's last picture shows the final drain
+                driver.end()
         except Exception as exc:
             _abandon(writer)
             writer = None
