@@ -15,6 +15,7 @@ import numpy as np
 
 from app.analysis.definitions import Definitions
 from app.analysis.detection import CATEGORIES, derivative
+from app.analysis.pooling import common_root, pooling_problems
 from app.analysis.runs import (
     RunAnalysis,
     analyse_records,
@@ -25,6 +26,8 @@ from app.analysis.runs import (
 )
 from app.analysis.summary import (
     LAG_COLUMNS,
+    RMSE_COLUMNS,
+    RMSE_DISPLAY_COLUMNS,
     SEED_DETECTION_LAG_MEAN,
     SEED_MODEL_TRIGGER_LAG_MEAN,
     SEED_RMSE_MEAN,
@@ -32,8 +35,10 @@ from app.analysis.summary import (
     SEED_STEADY_VAR_MEAN,
     SEED_TABLE9,
     SUMMARY_COLUMNS,
+    VARIANCE_COLUMNS,
     exclusion_counts,
     lag_stats,
+    rmse_display_table,
     rmse_table,
     table9,
     variance_table,
@@ -88,6 +93,8 @@ def analyze(
     plots: bool = True,
     definitions_source: str = "",
     strict: bool = False,
+    check_pooling: bool = True,
+    root: Path | None = None,
 ) -> AnalysisOutput:
     """Analyse records and write the report directory.
 
@@ -106,6 +113,12 @@ def analyze(
         A file found in a folder that cannot be analysed is an error; by default it is
         skipped and named with its reason (``AnalysisOutput.skipped``, report.md).
         A record named in ``paths`` is always an error when it cannot be read.
+    check_pooling : bool
+        Refuse records of more than one experiment configuration, or of more than one
+        session of a participant (`app.analysis.pooling`); False: the caller has split them.
+    root : Path, optional
+        runs.csv names records relative to this folder (default: the common folder of the
+        directories in ``paths``).
 
     Returns
     -------
@@ -121,9 +134,16 @@ def analyze(
     if not records:
         where = ", ".join(str(p) for p in paths)
         raise UserError(f"{where}: no run records (*.h5) found")
+    if check_pooling and (problems := pooling_problems(records)):
+        raise UserError(
+            "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
+            "the report by configuration and session"
+        )
     named = {Path(p) for p in paths if Path(p).is_file()}
     skipped: list[tuple[Path, str]] = []
-    analyses = analyse_records(records, definitions, skipped, lambda p: p not in named)
+    analyses = analyse_records(
+        records, definitions, skipped, lambda p: p not in named, root or common_root(paths)
+    )
     if skipped and strict:
         first, why = skipped[0]
         raise UserError(
@@ -148,13 +168,11 @@ def analyze(
     best = best_n(sweep)
     files["best_n"] = write_csv(out / "best_n.csv", SWEEP_COLUMNS, best)
     rmse = rmse_table(rows)
-    files["rmse"] = write_csv(
-        out / "rmse.csv", ("display", "participant", "runs", "rmse_mean_deg"), rmse
-    )
+    files["rmse"] = write_csv(out / "rmse.csv", RMSE_COLUMNS, rmse)
+    rmse_display = rmse_display_table(rmse)
+    files["rmse_display"] = write_csv(out / "rmse_display.csv", RMSE_DISPLAY_COLUMNS, rmse_display)
     variances = variance_table(rows)
-    files["variances"] = write_csv(
-        out / "variances.csv", ("display", "G", "runs", "var_e", "var_de"), variances
-    )
+    files["variances"] = write_csv(out / "variances.csv", VARIANCE_COLUMNS, variances)
     counts = exclusion_counts(rows, len(partials))
     counts["skipped"] = len(skipped)
     figures: dict[str, Path] = {}
@@ -173,6 +191,7 @@ def analyze(
         lags=lags,
         best=best,
         rmse=rmse,
+        rmse_display=rmse_display,
         variances=variances,
         figures=figures,
     )
@@ -211,11 +230,11 @@ def _write_figures(
         "fig_detection_lag": plots.plot_detection_lags(rows, out / "detection_lag.png"),
         "fig_model_accuracy": plots.plot_model_accuracy(rows, out / "model_accuracy.png"),
         "fig_rmse": plots.plot_rmse(rows, out / "rmse.png"),
-        "fig_sweep": plots.plot_sweep(sweep, out / "sweep.png"),
+        "fig_sweep": plots.plot_sweep(sweep, out / "sweep.png", rows),
     }
     example = _example_run(analyses)
     if example is not None and example.detection is not None:
-        rec = read_record(example.row["record"])
+        rec = read_record(example.path)
         t = np.asarray(rec["t"], dtype=float)
         e = np.asarray(rec["e"], dtype=float)
         de = derivative(e, float(rec.attrs["rate_hz"]), d.de_method, d.de_first)
@@ -336,6 +355,7 @@ def write_report(
     best: Sequence[dict[str, Any]],
     rmse: Sequence[dict[str, Any]],
     variances: Sequence[dict[str, Any]],
+    rmse_display: Sequence[dict[str, Any]] = (),
     figures: dict[str, Path],
     skipped: Sequence[tuple[Path, str]] = (),
 ) -> Path:
@@ -372,6 +392,7 @@ def write_report(
                 "incomplete",
                 "invalid",
                 "no data",
+                "repeated (session.json)",
                 "superseded (repeated run)",
                 "*.h5.partial seen (not read)",
             ],
@@ -386,6 +407,7 @@ def write_report(
                         "incomplete",
                         "invalid",
                         "no_data",
+                        "repeated",
                         "superseded",
                         "partial_files",
                     )
@@ -394,8 +416,9 @@ def write_report(
         )
     )
     add(
-        "\nExcluded runs (training, incomplete, invalid, without samples, or an earlier record "
-        "of a run the session repeated) are listed in runs.csv (`included = false`, "
+        "\nExcluded runs (training, incomplete, invalid, without samples, an attempt that the "
+        "session's manifest marks `repeated` because the experimenter ran it again, or an "
+        "earlier record of a run the session repeated) are listed in runs.csv (`included = false`, "
         "`excluded_reason`) and enter no statistic. A run can have several reasons.\n"
     )
     if partials:
@@ -478,13 +501,14 @@ def write_report(
                     f"{theirs:.2f}",
                 ]
             )
-    rm = {(r["display"], r["participant"]): r for r in rmse}
+    rm = {r["display"]: r for r in rmse_display}
     for display, theirs in SEED_RMSE_MEAN.items():
-        ours = rm.get((display, "mean"), {}).get("rmse_mean_deg", math.nan)
+        ours = rm.get(display, {}).get("rmse_mean_deg", math.nan)
         comp.append([f"mean RMSE 0-30 s, {display} [deg]", _f(ours), f"{theirs:.2f}"])
-    va = {(r["display"], r["G"]): r for r in variances}
+    va = {(r["display"], r["window"], r["G"]): r for r in variances if r["window"] == "roi"}
+    steady = {r["display"]: r for r in variances if r["window"] == "steady"}
     for display, (se, sde) in SEED_STEADY_VAR_MEAN.items():
-        v = va.get((display, "steady"), {})
+        v = steady.get(display, {})
         comp.append(
             [
                 f"steady-state var e / de, {display}",
@@ -494,7 +518,7 @@ def write_report(
         )
     for display in ("compensatory", "pursuit"):
         for G, (se, sde) in SEED_ROI_VAR_MEAN[display].items():
-            v = va.get((display, G), {})
+            v = va.get((display, "roi", G), {})
             comp.append(
                 [
                     f"ROI var e / de, {display}, G = {G:g}",
@@ -584,8 +608,10 @@ def write_report(
             "black circles: means.",
             "fig_example": "Example run: e and de/dt with the steady-state window, the ROI, the "
             "thresholds, the press and the triggers (seed Fig. 11 / 14).",
-            "fig_rmse": "Steady-state RMSE per participant and display (seed Fig. 15).",
-            "fig_sweep": "Threshold sweep, all displays (seed Fig. 9).",
+            "fig_rmse": "Steady-state RMSE per participant and display (seed Fig. 15), axis "
+            "from 0; solid lines: mean over participants, dashed: the seed's value (IV.A); "
+            "n = runs per box.",
+            "fig_sweep": "Threshold sweep per display, one curve per case (seed Fig. 9).",
         }
         for key, caption in captions.items():
             if key in figures:
@@ -656,7 +682,7 @@ def append_identification(
     from app.identify.output import markdown_section, run_identification
     from app.identify.record import IdentifyOptions, parse_window
 
-    records = [Path(an.row["record"]) for an in result.analyses if an.row["included"]]
+    records = [an.path for an in result.analyses if an.row["included"]]
     folder = result.out_dir / "identify"
     section = ["\n## Pilot identification (seed Appendix E, Fig. 16)\n"]
     if records:

@@ -35,6 +35,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="records of several experiment configurations, or of several sessions of a "
+        "participant: warn and write one report per group (REPORT_DIR/<group>) instead of "
+        "refusing",
+    )
+    p.add_argument(
         "--strict",
         action="store_true",
         help="a file in a folder that cannot be analysed is an error (default: skipped, named)",
@@ -54,10 +61,9 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the analysis; returns the exit status."""
     from app.analysis.definitions import load_definitions
-    from app.analysis.report import analyze
+    from app.analysis.pooling import common_root, pool_groups
     from app.analysis.runs import find_records
     from app.errors import UserError
-    from app.record.folders import disk_full_message, is_disk_full, prepare_out_dir
     from app.record.lock import locked_by
 
     definitions = load_definitions(args.definitions)
@@ -65,21 +71,53 @@ def run(args: argparse.Namespace) -> int:
         from app.identify.record import parse_window
 
         parse_window(args.identify)  # a bad window fails before anything is written
-    _records, partials = find_records(args.paths)  # a missing path fails before anything is written
+    records, partials = find_records(args.paths)  # a missing path fails before anything is written
     for p in partials:
         pid = locked_by(p)
         if pid is not None:
             print(f"note: {p}: recording in progress by pid {pid} (not read)", file=sys.stderr)
-    out = prepare_out_dir(args.out)
+    groups, problems = pool_groups(records)
+    if problems and not args.allow_mixed:
+        raise UserError(
+            "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
+            "the report by configuration and session"
+        )
+    if not problems:
+        return _one(args, args.paths, args.out, definitions, None, True)
+    for line in problems:
+        print(f"warning: {line}; the report is split into {len(groups)} groups", file=sys.stderr)
+    root = common_root(args.paths)
+    for g in groups:
+        print(f"group {g.label}: {len(g.records)} records")
+        _one(args, [str(p) for p in g.records], args.out / g.label, definitions, root, False)
+    return 0
+
+
+def _one(
+    args: argparse.Namespace,
+    paths: list[str],
+    out_dir: Path,
+    definitions: Any,
+    root: Path | None,
+    check_pooling: bool,
+) -> int:
+    """One report directory: the analysis of ``paths`` into ``out_dir``."""
+    from app.analysis.report import analyze
+    from app.errors import UserError
+    from app.record.folders import disk_full_message, is_disk_full, prepare_out_dir
+
+    out = prepare_out_dir(out_dir)
     before = {p.name for p in out.iterdir()}
     try:
         result = analyze(
-            args.paths,
+            paths,
             out,
             definitions,
             plots=not args.no_plots,
             definitions_source=str(args.definitions) if args.definitions else "",
             strict=args.strict,
+            check_pooling=check_pooling,
+            root=root,
         )
     except (OSError, RuntimeError) as exc:
         if not is_disk_full(exc):
@@ -94,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"analysed {c['records']} records ({c['included']} included, {c['excluded']} excluded: "
         f"{c['training']} training, {c['incomplete']} incomplete, {c['invalid']} invalid, "
-        f"{c['superseded']} superseded; {c['partial_files']} .h5.partial not read"
+        f"{c['repeated']} repeated, {c['superseded']} superseded; "
+        f"{c['partial_files']} .h5.partial not read"
         f"{'; ' + str(c['skipped']) + ' skipped' if c.get('skipped') else ''}) "
         f"in {result.seconds:.1f} s"
     )

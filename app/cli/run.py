@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args, load_configs
+from app.markers.options import add_lsl_args
 
 G_CHOICES = ("0", "0.5", "2.94", "5.88", "100")
 
@@ -55,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
@@ -62,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from app.cli.common import check_seed, open_presenter
     from app.errors import UserError
     from app.ids import check_participant_id
+    from app.markers.options import sink_from_args
     from app.run.execute import RunOptions, StopWord, execute_run
     from app.run.plan import RunPlan
 
@@ -94,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         stick=lab.stick.source,
         fast=args.fast,
         auto=args.auto or lab.screen.mode in ("offscreen", "none"),
+        markers=sink_from_args(args, lab.loop.rate_hz),
     )
     with open_presenter(lab, args.display) as presenter:
         result = execute_run(plan, exp, lab, args.out, opts, presenter)
@@ -116,5 +120,5 @@ def run(args: argparse.Namespace) -> int:
     if result.complete:
         return 0
     # the record is kept either way; the status says why the run ended early
-    codes = {StopWord.SIGINT: 130, StopWord.SIGTERM: 143}
+    codes = {StopWord.SIGINT: 130, StopWord.SIGTERM: 143, StopWord.SIGHUP: 129}
     return next((codes[w] for w in result.stops if w in codes), 1)

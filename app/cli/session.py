@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args
+from app.markers.options import add_lsl_args
 
 
 def add_session_args(p: argparse.ArgumentParser) -> None:
@@ -89,6 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
@@ -222,10 +224,12 @@ def store_info_and_notes(
 
 def run(args: argparse.Namespace) -> int:
     from app.errors import UserError
+    from app.markers.options import check_lsl_args
     from app.session.runner import open_session
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     parse_info(args.info)  # a bad --info is refused before anything is created
+    check_lsl_args(args)  # and --lsl with --fast
     displays = None
     if args.displays:
         displays = [d.strip() for d in args.displays.split(",") if d.strip()]
@@ -265,6 +269,7 @@ def _run_in_view(
     from functools import partial
 
     from app.cli.common import open_presenter
+    from app.markers.options import session_start, sink_from_args
     from app.run.execute import RunOptions
     from app.session.runner import run_session
 
@@ -284,7 +289,13 @@ def _run_in_view(
             f"note: display order {', '.join(displays)} is not the participant's counterbalanced order"
         )
     window = lab.screen.mode in ("window", "fullscreen")
-    opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch)
+    sink = sink_from_args(args, lab.loop.rate_hz)
+    session_start(
+        sink, session=manifest.session_id, participant=manifest.participant, kind="session"
+    )
+    opts = RunOptions(
+        stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch, markers=sink
+    )
     outcome = run_session(
         folder, manifest, exp, lab, opts, view.decide(args.auto, window),
         partial(open_presenter, lab), displays=displays, max_runs=args.max_runs, echo=view.say,

@@ -6,6 +6,7 @@ import argparse
 
 from app.cli.common import add_config_args, add_screen_args, add_stick_args
 from app.cli.session import add_session_args
+from app.markers.options import add_lsl_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_stick_args(p)
     add_screen_args(p)
     add_config_args(p)
+    add_lsl_args(p)
     p.set_defaults(func=run)
 
 
@@ -77,12 +79,14 @@ def run(args: argparse.Namespace) -> int:
         store_info_and_notes,
     )
     from app.errors import UserError
+    from app.markers.options import check_lsl_args, session_start, sink_from_args
     from app.run.execute import RunOptions
     from app.session.runner import open_session, run_training
     from app.session.training import StableCriterion
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     parse_info(args.info)  # a bad --info is refused before anything is created
+    check_lsl_args(args)  # and --lsl with --fast
     if args.display not in experiment.definition.displays:
         raise UserError(f"--display {args.display}: not a display of {experiment.directory}")
     try:
@@ -115,7 +119,13 @@ def run(args: argparse.Namespace) -> int:
             f"{manifest.session_id} ({folder}): {before} training runs so far on this display"
         )
         window = lab.screen.mode in ("window", "fullscreen")
-        opts = RunOptions(stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch)
+        sink = sink_from_args(args, lab.loop.rate_hz)
+        session_start(
+            sink, session=manifest.session_id, participant=manifest.participant, kind="train"
+        )
+        opts = RunOptions(
+            stick=lab.stick.source, fast=args.fast, auto=True, watch=view.watch, markers=sink
+        )
         with open_presenter(lab, args.display) as presenter:
             done, stability = run_training(
                 folder, manifest, exp, lab, opts, args.display, experiment.definition.displays,

@@ -103,6 +103,7 @@ def _main(args: _Args, conn: Connection) -> None:
     # Ctrl-C reaches the whole process group; the main process decides what it means
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal: the main process decides
     parent = os.getppid()
     ring = StateRing.attach(args.shm_name, args.tick_capacity, args.event_capacity)
     header = ring.header  # a view into the shared block; dropped before the block is closed

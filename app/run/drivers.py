@@ -25,6 +25,7 @@ from app.loop.process import LoopProcess
 from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
 from app.loop.runner import TickRunner, gc_paused
 from app.loop.scheduler import Scheduler
+from app.record.folders import is_disk_full
 from app.record.hdf5 import RecordWriter
 from app.record.layout import Col
 from app.run.build import build_device, build_task, loop_builder
@@ -168,20 +169,32 @@ class VirtualClockDriver:
             if self._writer.disk_full:
                 self.ring.header[H_STOP] = 1
 
-    def newest(self) -> State:
+    def _run(self, max_ticks: int | None = None) -> None:
+        """Run ticks; an exception inside a tick ends the run (``error``), the record kept."""
         assert self._runner is not None
-        self._runner.run(self._ticks_per_frame)
+        if self.error is not None:
+            return
+        try:
+            self._runner.run(max_ticks)
+        except Exception as exc:
+            if is_disk_full(exc):
+                raise
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.ring.header[H_STOP] = 1
+
+    def newest(self) -> State:
+        self._run(self._ticks_per_frame)
         return _state(self.ring)
 
     def finished(self) -> bool:
-        return self._runner is None or self._runner.finished
+        return self._runner is None or self._runner.finished or self.error is not None
 
     def stop(self) -> None:
         self.ring.header[H_STOP] = 1
 
     def wait(self) -> None:
         if self._runner is not None:
-            self._runner.run()
+            self._run()
 
     def end(self) -> None:
         assert self._rec is not None

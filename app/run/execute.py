@@ -26,9 +26,10 @@ from typing import Any, Protocol
 
 from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
-from app.errors import UserError
-from app.loop.ring import StateRing
+from app.errors import RecordError, UserError
+from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats
+from app.markers.sink import RunMarkers
 from app.record.folders import prepare_out_dir
 from app.record.hdf5 import RecordWriter, creating_name, is_disk_full
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
@@ -57,7 +58,9 @@ class StopWord(StrEnum):
     SKIP = "skip"  # s at the ready screen
     SIGINT = "SIGINT"
     SIGTERM = "SIGTERM"
+    SIGHUP = "SIGHUP"  # the terminal was closed
     DISK_FULL = "disk full"
+    ERROR = "error"  # an exception inside a tick
 
 
 #: faults that say something about the run but do not invalidate its input
@@ -73,6 +76,8 @@ class RunOptions:
     auto: bool = True
     #: frames per simulated second rendered in --fast with a screen
     fast_frame_hz: float = 10.0
+    #: where markers go (app.markers.EventSink, e.g. LSL); None: nowhere
+    markers: Any | None = None
     #: ``watch(recorder, presenter)``: a context manager around the recording, for a live
     #: view of the recorder's running totals (the session's terminal view); None: nothing
     watch: Callable[[Recorder, Any], AbstractContextManager[Any]] | None = None
@@ -195,14 +200,14 @@ def _start_attrs(
 
 @contextmanager
 def _stop_on_signals(stop: Callable[[], None]) -> Iterator[list[StopWord]]:
-    """SIGINT and SIGTERM end the run cleanly (record kept, marked incomplete)."""
+    """SIGINT, SIGTERM and SIGHUP (terminal closed) end the run cleanly (record kept, incomplete)."""
     caught: list[StopWord] = []
 
     def handler(signum: int, _frame: object) -> None:
         caught.append(StopWord(signal.Signals(signum).name))
         stop()
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         yield caught
     finally:
@@ -219,15 +224,26 @@ def _disk_full(final: Path) -> UserError:
 
 
 def _fault_word(kind: str) -> str:
-    return "loop stall" if kind.startswith("stall_") else "input fault"
+    if kind.startswith("stall_"):
+        return "loop stall"
+    return "loop failure" if kind == "loop_failed" else "input fault"
 
 
 def _show_fault(t: float, kind: str, detail: str) -> None:
     print(f"  {_fault_word(kind)} at t = {t:.3f} s: {kind}: {detail}", file=sys.stderr, flush=True)
 
 
+#: the ring's event codes as the markers name them
+_EVENT_KINDS = {EV_PRESS: "press", EV_RELEASE: "release", EV_FAULT: "fault"}
+
+
 def _recorder(
-    writer: RecordWriter, ring: StateRing, exp: ExperimentConfig, lab: LabConfig
+    writer: RecordWriter,
+    ring: StateRing,
+    exp: ExperimentConfig,
+    lab: LabConfig,
+    plan: RunPlan,
+    opts: RunOptions,
 ) -> Recorder:
     return Recorder(
         writer,
@@ -236,6 +252,7 @@ def _recorder(
         lab.loop.flush_interval_s,
         exp.steady_state_s,
         on_fault=_show_fault,
+        markers=RunMarkers(opts.markers, plan, _EVENT_KINDS) if opts.markers is not None else None,
         stall=lab.stall_limits,
     )
 
@@ -244,8 +261,21 @@ def _abandon(writer: RecordWriter) -> None:
     """Leave the partial file for ``trackexp recover``, even if closing it fails too."""
     try:
         writer.abandon()
-    except (OSError, RuntimeError):
+    except (OSError, RuntimeError, RecordError):
         pass
+
+
+def _disk_outcome(result: RunResult, reserve_used: bool) -> None:
+    """Say what a full disk did: stopped the run (an error), or only used the reserve."""
+    if StopWord.DISK_FULL in result.stops:
+        raise _disk_filled_up(result)
+    if reserve_used:
+        print(
+            f"note: the disk filled up during the run; the space reserved for {result.path} "
+            "covered it, so nothing was lost. Free some space before the next run.",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _disk_filled_up(result: RunResult) -> UserError:
@@ -370,7 +400,7 @@ def _phases(
     )
     assert writer is not None
     try:
-        rec = _recorder(writer, driver.ring, exp, lab)
+        rec = _recorder(writer, driver.ring, exp, lab, plan, opts)
         stops: list[StopWord] = []
         frame_log: FrameLogLike | None = None
         try:
@@ -389,17 +419,22 @@ def _phases(
                         stops.append(StopWord(frame_log.stop_word))
                         driver.stop()
                 driver.wait()
-                # inside the watch: the live view's last picture shows the final drain
-                driver.end()
+                driver.end()  # inside the watch: it shows the run's final totals
+                rec.drain()  # everything the loop published, before deciding how the run ended
         except Exception as exc:
             _abandon(writer)
             writer = None
             if is_disk_full(exc):
                 raise _disk_full(final) from None
             raise
+        n_ticks = task_spec(exp, lab, plan).n_ticks
         if driver.error:
-            rec.add_faults([math.nan], ["loop_failed"], [driver.error])
-        if writer.disk_full:
+            # at the tick that failed: the one after the last recorded
+            last = rec.last_tick
+            t_fail = float(last["t"]) + driver.period_ns * 1e-9 if last is not None else math.nan
+            rec.add_faults([t_fail], ["loop_failed"], [driver.error])
+            stops.append(StopWord.ERROR)
+        if writer.disk_full and rec.ticks < n_ticks:  # stopped for the disk, not only warned
             stops = [StopWord.DISK_FULL]
         outcome = RunOutcome(
             plan=plan,
@@ -415,12 +450,11 @@ def _phases(
             overruns=driver.overruns,
         )
         result = _finish(outcome)
-        disk_full, writer = writer.disk_full, None
+        reserve_used, writer = writer.reserve_used, None
     finally:
         if writer is not None:
             _abandon(writer)
-    if disk_full:
-        raise _disk_filled_up(result)
+    _disk_outcome(result, reserve_used)
     # -- score
     if presenter is not None:
         presenter.show_score(
@@ -482,9 +516,13 @@ def _finish(o: RunOutcome) -> RunResult:
     complete = rec.ticks == o.n_ticks and not o.aborted
     reason = ""
     if input_faults:
-        first = input_faults[0]
+        # a failed loop is the reason above all others (its record ends there)
+        failures = [f for f in input_faults if _fault_word(f[1]) == "loop failure"]
+        first = (failures or input_faults)[0]
         reason = f"{_fault_word(first[1])} at t={first[0]:.3f} s: {first[1]} ({first[2]})"
     valid = not input_faults
+    if rec.markers is not None:
+        final_attrs.update(rec.markers.finish({"complete": int(complete), "valid": int(valid)}))
     final_attrs.update(
         complete=complete,
         valid=valid,
@@ -504,6 +542,7 @@ def _finish(o: RunOutcome) -> RunResult:
         stop_reason=",".join(o.stops),
         end_time_utc=datetime.now(UTC).isoformat(timespec="microseconds"),
         overruns=o.overruns,
+        disk_reserve_used=o.writer.reserve_used,
         **{f"rt_{k}": v for k, v in o.realtime.items()},
     )
     path = o.writer.finish(final_attrs)

@@ -17,6 +17,7 @@ import numpy as np
 from app.config.lab import StallLimits
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats, timing_stats
+from app.markers.sink import RunMarkers
 from app.record.hdf5 import RecordWriter
 
 __all__ = ["Recorder"]
@@ -46,9 +47,12 @@ class Recorder:
         flush_interval_s: float = 0.5,
         steady_state_s: float = 30.0,
         on_fault: Callable[[float, str, str], None] | None = None,
+        markers: RunMarkers | None = None,
         stall: StallLimits | None = None,
     ) -> None:
         self.on_fault = on_fault
+        #: sees every drained block (LSL markers, stamped from the rows' own times)
+        self.markers = markers
         self.stall = stall
         self._stalls_seen: set[str] = set()
         self._prev_wake_ns: int | None = None
@@ -91,6 +95,8 @@ class Recorder:
                     self._check_stall(rows)
             if len(events):
                 self._write_events(events)
+            if self.markers is not None and (len(rows) or len(events)):
+                self.markers.on_drain(rows, events)
             now = time.monotonic()
             if now - self._last_flush >= self.flush_interval_s:
                 self.writer.flush()
@@ -173,7 +179,9 @@ class Recorder:
             for fault in new:
                 self.on_fault(*fault)
 
-    def add_frames(self, flip_ns: np.ndarray, tick: np.ndarray) -> None:
+    def add_frames(
+        self, flip_ns: np.ndarray | Sequence[int], tick: np.ndarray | Sequence[int]
+    ) -> None:
         with self._lock:
             self.writer.append("frames/flip_ns", np.asarray(flip_ns, dtype=np.int64))
             self.writer.append("frames/tick", np.asarray(tick, dtype=np.int64))
