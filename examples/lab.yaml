@@ -39,7 +39,7 @@ stick:
   device_rate_hz: 100.0     # the stick's send rate, Hz
   stale_periods: 5          # silent for more than this many device periods: a stale fault
   stale_value: neutral      # input while stale: neutral (0) or hold (last valid value)
-  can_receive: poll         # CAN input: poll the bus inside the tick, or thread (a receive thread)
+  can_receive: thread       # CAN input: a receive thread, or poll (read the bus inside the tick)
   sim_sender: thread        # the simulated stick's CAN sender: thread, or process (its own)
   can:
     profile: j1939-bjm1     # j1939-bjm1, lab, or a YAML mapping file for a user DBC
