@@ -118,7 +118,8 @@ def test_derivative_backward_at_loop_rate_and_first_sample() -> None:
 
 
 def test_defaults_are_the_seeds() -> None:
-    assert (D.steady_start_s, D.steady_end_s) == (0.0, 30.0)
+    assert (D.steady_start_s, D.steady_end_s) == (None, None)  # the record's window
+    assert D.steady_window(30.0) == (0.0, 30.0)
     assert (D.n_sigma_e, D.n_sigma_de) == (3.3, 3.7)
     assert D.roi_start_fraction == 0.5 and D.de_method == "backward"
     assert D.table8_corrections is True and D.combined_rule == "either"

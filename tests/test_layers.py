@@ -159,3 +159,10 @@ def test_column_names_are_the_layouts() -> None:
 
     names = {v for k, v in vars(Col).items() if k.isupper()}
     assert names == set(TICK_DATASETS)
+
+
+def test_event_column_names_are_the_layouts() -> None:
+    from app.record.layout import EVENT_DATASETS, STRING_DATASETS, EventCol
+
+    names = {v for k, v in vars(EventCol).items() if k.isupper()}
+    assert names == set(EVENT_DATASETS) | set(STRING_DATASETS)

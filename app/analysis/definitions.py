@@ -1,7 +1,8 @@
 """Every definition of the detection analysis (SPEC section 6), with the seed's defaults.
 
 The defaults reproduce the seed's experiment analysis (Part II, Sections II.D.2, III.E and
-IV): sigma over the DYN1 steady state ``0 <= t < 30 s``, thresholds ``3.3 sigma_e`` and
+IV): sigma over the DYN1 steady state ``0 <= t < steady_state_s`` (the record's own
+experiment setting, 30 s by default), thresholds ``3.3 sigma_e`` and
 ``3.7 sigma_de``, the region of interest (ROI) from 50 % of the transition (``M``) to the
 button press, de/dt as a backward difference at the loop rate and the human-error
 corrections of Table 8. A lab that decides otherwise writes a YAML mapping with the keys
@@ -60,9 +61,13 @@ class Definitions:
 
     Attributes
     ----------
-    steady_start_s, steady_end_s : float
-        Steady-state (DYN1) window ``steady_start_s <= t < steady_end_s`` on the measurement
-        clock; sigma of e and de/dt and ``rmse_ss_deg`` are computed over it.
+    steady_start_s, steady_end_s : float or None
+        Re-analysis override of the steady-state (DYN1) window ``steady_start_s <= t <
+        steady_end_s`` on the measurement clock, over which sigma of e and de/dt and
+        ``rmse_ss_deg`` are computed. None (the default) takes the window from each record:
+        ``0 <= t < steady_state_s`` of the experiment configuration it was recorded with
+        (the same setting the recorder's ``rmse_ss_deg`` used). Either bound can be given
+        alone; see `steady_window`.
     n_sigma_e, n_sigma_de : float
         Thresholds: the e model triggers when ``|e| > n_sigma_e * sigma_e``, the de/dt model
         when ``|de/dt| > n_sigma_de * sigma_de`` (strictly greater).
@@ -88,8 +93,8 @@ class Definitions:
         Threshold sweep: n from ``sweep_n_min`` to ``sweep_n_max`` (inclusive) in steps.
     """
 
-    steady_start_s: _Seconds = 0.0
-    steady_end_s: _Seconds = 30.0
+    steady_start_s: _Seconds | None = None
+    steady_end_s: _Seconds | None = None
     n_sigma_e: _Multiple = 3.3
     n_sigma_de: _Multiple = 3.7
     roi_start_fraction: Annotated[float, Strict(), Field(gt=0, lt=1)] = 0.5
@@ -107,8 +112,9 @@ class Definitions:
     @model_validator(mode="after")
     def _order(self) -> Definitions:
         # "@key: ..." names the field the message belongs to (see app.config.loader)
-        if self.steady_end_s <= self.steady_start_s:
-            raise ValueError(f"@steady_end_s: greater than steady_start_s ({self.steady_start_s})")
+        start = 0.0 if self.steady_start_s is None else self.steady_start_s
+        if self.steady_end_s is not None and self.steady_end_s <= start:
+            raise ValueError(f"@steady_end_s: greater than steady_start_s ({start:g})")
         if self.sweep_n_max < self.sweep_n_min:
             raise ValueError(f"@sweep_n_max: at least sweep_n_min ({self.sweep_n_min})")
         steps = (self.sweep_n_max - self.sweep_n_min) / self.sweep_n_step
@@ -118,6 +124,24 @@ class Definitions:
                 f"sweep_n_max, got {steps:.3g}; expected a larger step or a shorter range"
             )
         return self
+
+    def steady_window(self, steady_state_s: float) -> tuple[float, float]:
+        """The steady-state window ``(start, end)`` for a record.
+
+        Parameters
+        ----------
+        steady_state_s : float
+            The record's ``experiment.steady_state_s``.
+
+        Returns
+        -------
+        tuple of float
+            ``steady_start_s`` (default 0) and ``steady_end_s`` (default `steady_state_s`);
+            an override start at or after the record's end gives an empty window (sigma NaN).
+        """
+        start = 0.0 if self.steady_start_s is None else float(self.steady_start_s)
+        end = float(steady_state_s) if self.steady_end_s is None else float(self.steady_end_s)
+        return start, end
 
     def as_dict(self) -> dict[str, Any]:
         """The definitions as a plain mapping (for the report)."""

@@ -6,8 +6,9 @@ Conventions (documented decisions where the seed is silent):
 - de/dt is a backward difference at the loop rate, ``de[k] = (e[k] - e[k-1]) * rate_hz``;
   ``de[0]`` has no predecessor and is NaN by default (it is only ever used when a record
   starts at ``t = 0``). NaN samples never trigger and are left out of sigma and variances.
-- sigma is the standard deviation (about the window mean) over ``steady_start_s <= t <
-  steady_end_s``; thresholds apply to the magnitude about zero, ``|x| > n * sigma``, strictly
+- sigma is the standard deviation (about the window mean) over the steady-state window
+  ``0 <= t < steady_state_s`` of the record (or the definitions' override, see
+  `Definitions.steady_window`); thresholds apply to the magnitude about zero, ``|x| > n * sigma``, strictly
   greater: a sample exactly at the threshold does not trigger.
 - Scanning starts at ``scan_start_s`` and the run is categorised at its first crossing.
 - The ROI starts at ``t_a``, the moment the sigmoid completes ``roi_start_fraction`` of the
@@ -29,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.analysis.definitions import Definitions
+from app.record.layout import DEFAULT_STEADY_STATE_S
 
 __all__ = [
     "CATEGORIES",
@@ -362,6 +364,8 @@ class RunDetection:
         Per model in `MODELS`.
     roi_var_e, roi_var_de : float
         Variances in the ROI (NaN without ROI).
+    steady_window : tuple of float
+        The steady-state window ``(start, end)`` sigma and ``rmse_ss_deg`` were taken over.
     """
 
     sigma_e: float
@@ -377,6 +381,7 @@ class RunDetection:
     category: dict[str, str]
     roi_var_e: float
     roi_var_de: float
+    steady_window: tuple[float, float] = (0.0, DEFAULT_STEADY_STATE_S)
 
 
 def detect_run(
@@ -389,6 +394,7 @@ def detect_run(
     press_t: float,
     definitions: Definitions,
     de: np.ndarray | None = None,
+    steady_state_s: float = DEFAULT_STEADY_STATE_S,
 ) -> RunDetection:
     """Apply the threshold models and the participant's categorisation to one run.
 
@@ -403,6 +409,9 @@ def detect_run(
     definitions : Definitions
     de : ndarray, optional
         de/dt if already computed with `derivative`.
+    steady_state_s : float, optional
+        The record's ``experiment.steady_state_s``: the steady-state window is
+        ``0 <= t < steady_state_s`` unless the definitions override it.
 
     Returns
     -------
@@ -413,7 +422,8 @@ def detect_run(
     e = np.asarray(e, dtype=float)
     if de is None:
         de = derivative(e, rate_hz, d.de_method, d.de_first)
-    steady = window_mask(t, d.steady_start_s, d.steady_end_s)
+    window = d.steady_window(steady_state_s)
+    steady = window_mask(t, *window)
     s_e = sigma(e, steady, d.sigma_ddof)
     s_de = sigma(de, steady, d.sigma_ddof)
     t_a = roi_start_time(M_s, G, d.roi_start_fraction)
@@ -456,4 +466,5 @@ def detect_run(
         category=cats,
         roi_var_e=var_e,
         roi_var_de=var_de,
+        steady_window=window,
     )

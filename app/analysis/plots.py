@@ -231,7 +231,7 @@ def rmse_figure(rows: Sequence[Any]) -> Any:
     ax_p.plot([], [], "o", color="black", markersize=4, label="mean of a box")
     ax_p.set_xticks(range(len(parts)), _ticks_with_n([str(p) for p in parts], counts))
     ax_p.set_xlabel("participant; n = runs per box (" + " / ".join(DISPLAYS) + ")")
-    ax_p.set_ylabel("RMSE of e, steady state 0 <= t < 30 s [deg]")
+    ax_p.set_ylabel("RMSE of e over the steady-state window [deg]")
     ax_p.set_title(f"Steady-state RMSE per run, {who(inc)}")
     ax_p.grid(True, alpha=0.3)
     ax_p.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
@@ -274,9 +274,7 @@ def plot_example_trace(
     )
     for ax, (model, x, thr, label) in zip(axes, signals, strict=True):
         ax.plot(t, x, color="0.25", lw=0.6)
-        ax.axvspan(
-            d.steady_start_s, d.steady_end_s, color="tab:green", alpha=0.08, label="steady state"
-        )
+        ax.axvspan(*detection.steady_window, color="tab:green", alpha=0.08, label="steady state")
         if detection.roi is not None:
             ax.axvspan(*detection.roi, color="tab:red", alpha=0.2, label="ROI")
         if math.isfinite(thr):

@@ -46,6 +46,7 @@ from app.analysis.summary import (
 from app.analysis.sweep import SWEEP_COLUMNS, best_n, sweep_table
 from app.errors import UserError
 from app.record.hdf5 import read_record
+from app.record.layout import Col
 from app.record.lock import locked_by
 
 __all__ = ["AnalysisOutput", "analyze", "seed_inconsistencies", "write_report"]
@@ -194,6 +195,7 @@ def analyze(
         rmse_display=rmse_display,
         variances=variances,
         figures=figures,
+        steady_windows=[an.detection.steady_window for an in analyses if an.detection],
     )
     return AnalysisOutput(out, files, counts, analyses, time.perf_counter() - start, skipped)
 
@@ -235,8 +237,8 @@ def _write_figures(
     example = _example_run(analyses)
     if example is not None and example.detection is not None:
         rec = read_record(example.path)
-        t = np.asarray(rec["t"], dtype=float)
-        e = np.asarray(rec["e"], dtype=float)
+        t = np.asarray(rec[Col.T], dtype=float)
+        e = np.asarray(rec[Col.E], dtype=float)
         de = derivative(e, float(rec.attrs["rate_hz"]), d.de_method, d.de_first)
         r = example.row
         title = (
@@ -248,6 +250,16 @@ def _write_figures(
             t, e, de, example.detection, d, out / "example_trace.png", title
         )
     return figs
+
+
+def _window_text(d: Definitions, windows: Sequence[tuple[float, float]]) -> str:
+    """Which steady-state window(s) the analysis used, and where they came from."""
+    used = ", ".join(f"{a:g} <= t < {b:g} s" for a, b in sorted(set(windows))) or "-"
+    if d.steady_start_s is None and d.steady_end_s is None:
+        return (
+            f"the steady-state window each record was made with, 0 <= t < steady_state_s ({used})"
+        )
+    return f"the steady-state window the definitions set ({used}; override of the records')"
 
 
 def _combined_text(rule: str) -> str:
@@ -333,8 +345,9 @@ def seed_inconsistencies() -> list[str]:
         f"{t5[1]:.2f} s.",
         "**Steady-state window.** The simulations (Section II.D.2) take sigma over a 30-60 s "
         "window after a 30 s run-in; the experiment (Sections III.E, IV.A) over the first 30 s "
-        "of the measurement window. This analysis uses the experiment's definition "
-        "(`steady_start_s`, `steady_end_s`).",
+        "of the measurement window. This analysis uses the experiment's definition: each "
+        "record's own `steady_state_s` (the window it was recorded with, as its `rmse_ss_deg`), "
+        "unless the definitions override it (`steady_start_s`, `steady_end_s`).",
         "**Table 8, DYN1 with a press: 'ROI removed'.** A DYN1 run has no ROI in the model's "
         "categories anyway (any crossing FP, none TN), so the correction changes nothing for "
         "the model; decision: such runs are categorised like every DYN1 run and their ROI "
@@ -358,8 +371,10 @@ def write_report(
     rmse_display: Sequence[dict[str, Any]] = (),
     figures: dict[str, Path],
     skipped: Sequence[tuple[Path, str]] = (),
+    steady_windows: Sequence[tuple[float, float]] = (),
 ) -> Path:
-    """Write report.md from the computed tables."""
+    """Write report.md from the computed tables (``steady_windows``: the runs' steady-state
+    windows, for the method's text)."""
     from app import __version__
 
     d = definitions
@@ -372,7 +387,7 @@ def write_report(
     )
     add(
         "Method: the threshold model of the seed thesis (Part II, Sections II.D.2, III.E, IV). "
-        f"Per run, sigma of e and de/dt over {d.steady_start_s:g} <= t < {d.steady_end_s:g} s; "
+        f"Per run, sigma of e and de/dt over {_window_text(d, steady_windows)}; "
         f"the e model triggers at the first |e| > {d.n_sigma_e:g} sigma_e, the de/dt model at "
         f"the first |de/dt| > {d.n_sigma_de:g} sigma_de (strictly greater, scanning from "
         f"t = {d.scan_start_s:g} s), {_combined_text(d.combined_rule)} "
@@ -619,7 +634,16 @@ def write_report(
 
     add("## Definitions and decisions\n")
     add(f"Definitions from: {definitions_source or 'built-in defaults (the seed)'}.\n")
-    add(_table(["key", "value"], [[k, repr(v)] for k, v in d.as_dict().items()]) + "\n")
+    add(
+        _table(
+            ["key", "value"],
+            [
+                [k, "None (from each record)" if v is None else repr(v)]
+                for k, v in d.as_dict().items()
+            ],
+        )
+        + "\n"
+    )
     add(
         "- de/dt: backward difference at the loop rate, de[k] = (e[k] - e[k-1]) * rate_hz "
         "(`de_method`); de[0] "

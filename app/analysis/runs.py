@@ -6,12 +6,13 @@ import csv
 import json
 import math
 import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from app.analysis.definitions import Definitions
 from app.analysis.detection import (
@@ -23,7 +24,7 @@ from app.analysis.detection import (
 )
 from app.errors import RecordError, UserError
 from app.record.hdf5 import RunRecord, read_record
-from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
+from app.record.layout import DEFAULT_STEADY_STATE_S, FINAL_SUFFIX, PARTIAL_SUFFIX, Col, EventCol
 from app.record.validate import unusable_reason
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "format_cell",
     "mark_blocks",
     "mark_exclusions",
+    "record_steady_state_s",
     "repeated_files",
     "sweep_values",
     "write_csv",
@@ -222,11 +224,40 @@ def find_records(paths: Sequence[str | os.PathLike[str]]) -> tuple[list[Path], l
 
 def first_press(rec: RunRecord) -> tuple[float, int]:
     """First button press (measurement clock, NaN if none) and the number of presses."""
-    presses = np.asarray(rec.data.get("events/button_press_t", np.empty(0)), dtype=float)
+    presses = np.asarray(rec.data.get(EventCol.PRESS_T, np.empty(0)), dtype=float)
     presses = presses[np.isfinite(presses)]
     if presses.size == 0:
         return math.nan, 0
     return float(presses.min()), int(presses.size)
+
+
+def record_steady_state_s(attrs: Mapping[str, Any]) -> float:
+    """The experiment's ``steady_state_s`` a record was made with.
+
+    From the ``steady_state_s`` attribute; a record written before it existed falls back to
+    ``experiment.steady_state_s`` in its ``config_yaml``, then to `DEFAULT_STEADY_STATE_S`.
+    """
+    found = _finite(attrs.get("steady_state_s"))
+    if found is not None:
+        return found
+    text = attrs.get("config_yaml") or ""
+    if isinstance(text, str) and text:
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError:
+            doc = None
+        exp = doc.get("experiment") if isinstance(doc, dict) else None
+        found = _finite(exp.get("steady_state_s")) if isinstance(exp, dict) else None
+        if found is not None:
+            return found
+    return DEFAULT_STEADY_STATE_S
+
+
+def _finite(value: Any) -> float | None:
+    """``value`` as a float when it is a finite number, else None."""
+    if _is_number(value) and math.isfinite(float(value)):
+        return float(value)
+    return None
 
 
 def _relative(path: Path, root: Path | None) -> str:
@@ -288,15 +319,25 @@ def analyse_record(
         invalid_reason=str(a.get("invalid_reason", "")),
         start_time_utc=str(a.get("start_time_utc", "")),
     )
-    t = np.asarray(rec.data.get("t", np.empty(0)), dtype=float)
-    e = np.asarray(rec.data.get("e", np.empty(0)), dtype=float)
+    t = np.asarray(rec.data.get(Col.T, np.empty(0)), dtype=float)
+    e = np.asarray(rec.data.get(Col.E, np.empty(0)), dtype=float)
     nan_sweep = np.full(n_values.shape, np.nan)
     if t.size < 2 or t.size != e.size:
         return RunAnalysis(
             row=row, detection=None, sweep_t={"e": nan_sweep, "de": nan_sweep}, path=rec.path
         )
     de = derivative(e, rate, d.de_method, d.de_first)
-    det = detect_run(t, e, rate_hz=rate, M_s=row.M_s, G=G, press_t=press_t, definitions=d, de=de)
+    det = detect_run(
+        t,
+        e,
+        rate_hz=rate,
+        M_s=row.M_s,
+        G=G,
+        press_t=press_t,
+        definitions=d,
+        de=de,
+        steady_state_s=record_steady_state_s(a),
+    )
     row.rmse_ss_deg = det.rmse_ss_deg
     row.sigma_e = det.sigma_e
     row.sigma_de = det.sigma_de
@@ -408,7 +449,7 @@ def mark_blocks(analyses: Sequence[RunAnalysis]) -> None:
 
 
 #: the only datasets the per-run analysis reads (reading is most of its time)
-ANALYSIS_DATASETS = ("t", "e", "events/button_press_t")
+ANALYSIS_DATASETS = (Col.T, Col.E, EventCol.PRESS_T)
 
 
 def analyse_records(

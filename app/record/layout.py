@@ -8,6 +8,10 @@ SCHEMA_VERSION = 1
 FINAL_SUFFIX = ".h5"
 PARTIAL_SUFFIX = ".h5.partial"
 
+#: steady_state_s [s] of a record that stores neither the attribute nor a config_yaml with it
+#: (the experiment configuration's default)
+DEFAULT_STEADY_STATE_S = 30.0
+
 #: per-tick 1-D datasets and their dtypes
 TICK_DATASETS: dict[str, str] = {
     "t": "f8",  # s, measurement clock (negative during run-in)
@@ -67,6 +71,24 @@ EVENT_DATASETS: dict[str, str] = {
 }
 #: variable-length string datasets
 STRING_DATASETS = ("faults/kind", "faults/detail")
+
+
+class EventCol:
+    """The event and string dataset names (the keys of :data:`EVENT_DATASETS` and
+    :data:`STRING_DATASETS`), the counterpart of :class:`Col`."""
+
+    PRESS_T = "events/button_press_t"
+    RELEASE_T = "events/button_release_t"
+    PRESS_RECV_NS = "events/button_press_recv_ns"
+    RELEASE_RECV_NS = "events/button_release_recv_ns"
+    PRESS_DEVICE_TS = "events/button_press_device_ts"
+    RELEASE_DEVICE_TS = "events/button_release_device_ts"
+    FLIP_NS = "frames/flip_ns"
+    FRAME_TICK = "frames/tick"
+    FAULT_T = "faults/t"
+    FAULT_KIND = "faults/kind"
+    FAULT_DETAIL = "faults/detail"
+
 
 #: attributes on "/" every record has
 REQUIRED_ATTRS = (
@@ -179,6 +201,11 @@ ATTR_INFO: dict[str, tuple[str, str]] = {
     "invalid_reason": ("", "why valid is false (first input fault)"),
     "rmse_deg": ("deg", "RMSE of e over the measurement window (the participant's score)"),
     "rmse_ss_deg": ("deg", "RMSE of e over the DYN1 steady state 0 <= t < steady_state_s"),
+    "steady_state_s": (
+        "s",
+        "end of the DYN1 steady-state window 0 <= t < steady_state_s (experiment setting); "
+        "the analysis takes sigma over it",
+    ),
     "seed": ("1", "seed of the simulated pilot"),
     "stick": ("", "input source: sim or can"),
     "mode": ("", "realtime or fast (virtual clock)"),

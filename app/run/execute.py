@@ -178,6 +178,7 @@ def _start_attrs(
         "run_in_s": float(plan.run_in_s),
         "M_s": float(exp.M_s),
         "measurement_s": float(exp.measurement_s),
+        "steady_state_s": float(exp.steady_state_s),
         "rate_hz": int(lab.loop.rate_hz),
         "run_index": int(plan.run_index),
         "session": plan.session,

@@ -19,8 +19,15 @@ from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import TimingStats, timing_stats
 from app.markers.sink import RunMarkers
 from app.record.hdf5 import RecordWriter
+from app.record.layout import Col, EventCol
 
 __all__ = ["Recorder"]
+
+#: event kind -> its datasets (time, receive time, device timestamp)
+_EDGE_DATASETS = {
+    EV_PRESS: (EventCol.PRESS_T, EventCol.PRESS_RECV_NS, EventCol.PRESS_DEVICE_TS),
+    EV_RELEASE: (EventCol.RELEASE_T, EventCol.RELEASE_RECV_NS, EventCol.RELEASE_DEVICE_TS),
+}
 
 
 class Recorder:
@@ -81,9 +88,9 @@ class Recorder:
             if len(rows):
                 self.writer.append_ticks(rows)
                 self.ticks += len(rows)
-                self.missed += int(np.count_nonzero(rows["timing/missed"]))
-                t = rows["t"]
-                e = rows["e"]
+                self.missed += int(np.count_nonzero(rows[Col.MISSED]))
+                t = rows[Col.T]
+                e = rows[Col.E]
                 m = (t >= 0) & (t < self.measurement_s)
                 self._sq += float(np.dot(e[m], e[m]))
                 self._n += int(np.count_nonzero(m))
@@ -107,12 +114,12 @@ class Recorder:
         """A fault at the first tick beyond each stall limit (each kind once per run)."""
         lim = self.stall
         assert lim is not None
-        t = rows["t"]
+        t = rows[Col.T]
         found: list[tuple[float, str, str]] = []
         if "stall_missed_ticks" not in self._stalls_seen and self.missed > lim.max_missed_ticks:
             # the tick at which the count passed the limit
-            before = self.missed - int(np.count_nonzero(rows["timing/missed"]))
-            idx = np.flatnonzero(rows["timing/missed"])[lim.max_missed_ticks - before]
+            before = self.missed - int(np.count_nonzero(rows[Col.MISSED]))
+            idx = np.flatnonzero(rows[Col.MISSED])[lim.max_missed_ticks - before]
             found.append(
                 (
                     float(t[idx]),
@@ -120,7 +127,7 @@ class Recorder:
                     f"more than {lim.max_missed_ticks} ticks not served in real time",
                 )
             )
-        wake = rows["timing/wake_ns"].astype(np.int64)
+        wake = rows[Col.WAKE_NS].astype(np.int64)
         prev = self._prev_wake_ns
         self._prev_wake_ns = int(wake[-1])
         if "stall_gap" not in self._stalls_seen:
@@ -136,8 +143,8 @@ class Recorder:
                     )
                 )
         if "stall_input_age" not in self._stalls_seen:
-            age = rows["input/age_s"]
-            bad = np.flatnonzero((rows["input/valid"] != 0) & (age > lim.max_input_age_s))
+            age = rows[Col.AGE_S]
+            bad = np.flatnonzero((rows[Col.VALID] != 0) & (age > lim.max_input_age_s))
             if bad.size:
                 i = int(bad[0])
                 found.append(
@@ -154,12 +161,12 @@ class Recorder:
 
     def _write_events(self, ev: np.ndarray) -> None:
         w = self.writer
-        for kind, name in ((EV_PRESS, "press"), (EV_RELEASE, "release")):
+        for kind, (t_name, recv_name, ts_name) in _EDGE_DATASETS.items():
             sel = ev[ev["kind"] == kind]
             if len(sel):
-                w.append(f"events/button_{name}_t", sel["t"])
-                w.append(f"events/button_{name}_recv_ns", sel["recv_ns"])
-                w.append(f"events/button_{name}_device_ts", sel["device_ts"])
+                w.append(t_name, sel["t"])
+                w.append(recv_name, sel["recv_ns"])
+                w.append(ts_name, sel["device_ts"])
                 if kind == EV_PRESS:
                     self.presses.extend(float(x) for x in sel["t"])
         faults = ev[ev["kind"] == EV_FAULT]
@@ -170,9 +177,9 @@ class Recorder:
 
     def add_faults(self, t: Sequence[float], kinds: Sequence[str], details: Sequence[str]) -> None:
         """Faults found outside the loop (recorder, display) go in the same list."""
-        self.writer.append("faults/t", np.asarray(t, dtype=float))
-        self.writer.append("faults/kind", list(kinds))
-        self.writer.append("faults/detail", list(details))
+        self.writer.append(EventCol.FAULT_T, np.asarray(t, dtype=float))
+        self.writer.append(EventCol.FAULT_KIND, list(kinds))
+        self.writer.append(EventCol.FAULT_DETAIL, list(details))
         new = list(zip((float(x) for x in t), kinds, details, strict=True))
         self.faults.extend(new)
         if self.on_fault is not None:
@@ -183,8 +190,8 @@ class Recorder:
         self, flip_ns: np.ndarray | Sequence[int], tick: np.ndarray | Sequence[int]
     ) -> None:
         with self._lock:
-            self.writer.append("frames/flip_ns", np.asarray(flip_ns, dtype=np.int64))
-            self.writer.append("frames/tick", np.asarray(tick, dtype=np.int64))
+            self.writer.append(EventCol.FLIP_NS, np.asarray(flip_ns, dtype=np.int64))
+            self.writer.append(EventCol.FRAME_TICK, np.asarray(tick, dtype=np.int64))
 
     def timing_stats(self, period_ns: int) -> TimingStats:
         """Lateness and work statistics of everything recorded so far.
@@ -195,11 +202,11 @@ class Recorder:
         with self._lock:
             self.writer.flush()
             cols = {
-                k: self.writer.read(f"timing/{k}")
-                for k in ("deadline_ns", "wake_ns", "work_ns", "missed")
+                k: self.writer.read(k)
+                for k in (Col.DEADLINE_NS, Col.WAKE_NS, Col.WORK_NS, Col.MISSED)
             }
         return timing_stats(
-            cols["deadline_ns"], cols["wake_ns"], cols["work_ns"], cols["missed"], period_ns
+            cols[Col.DEADLINE_NS], cols[Col.WAKE_NS], cols[Col.WORK_NS], cols[Col.MISSED], period_ns
         )
 
     @property

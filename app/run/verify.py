@@ -25,6 +25,7 @@ from pydantic import TypeAdapter, ValidationError
 from app.config import ExperimentConfig, LabConfig
 from app.errors import RecordError
 from app.record.hdf5 import RunRecord, read_record
+from app.record.layout import Col, EventCol
 from app.run.build import build_ce, build_forcing
 
 __all__ = ["TOLERANCE_DEG", "Verification", "verify_record"]
@@ -63,7 +64,9 @@ class Verification:
     def summary(self) -> str:
         """One line: the differences and the timing figures."""
         d = self.max_diff
-        diffs = ", ".join(f"{k} {d[k]:.1e}" for k in ("y", "e", "ft", "Kc", "wb") if k in d)
+        diffs = ", ".join(
+            f"{k} {d[k]:.1e}" for k in (Col.Y, Col.E, Col.FT, Col.KC, Col.WB) if k in d
+        )
         tm = self.timing
         timing = (
             f"missed {int(tm.get('missed_ticks', 0))}, longest gap "
@@ -134,12 +137,12 @@ def verify_record(
     a = rec.attrs
     out = Verification(rec.path)
     exp, lab = _configs(rec.path, a)
-    need = ("t", "ft", "u", "y", "e", "Kc", "wb", "timing/tick")
+    need = (Col.T, Col.FT, Col.U, Col.Y, Col.E, Col.KC, Col.WB, Col.TICK)
     missing = [k for k in need if k not in rec.data]
     if missing:
         raise RecordError(f"{rec.path}: dataset(s) {', '.join(missing)} missing")
     cols = {k: np.asarray(rec.data[k]) for k in need}
-    n = len(cols["t"])
+    n = len(cols[Col.T])
     if any(len(v) != n for v in cols.values()):
         out.problems.append("per-tick datasets have different lengths")
         return out
@@ -148,16 +151,16 @@ def verify_record(
     run_in = float(a["run_in_s"])
     if float(a["M_s"]) != exp.M_s:
         out.problems.append(f"M_s attribute {a['M_s']} differs from the configuration's {exp.M_s}")
-    tick = cols["timing/tick"].astype(np.int64)
+    tick = cols[Col.TICK].astype(np.int64)
     if n and not np.array_equal(tick, np.arange(n)):
         out.problems.append("timing/tick is not 0, 1, 2, ... (ticks missing or reordered)")
         return out
     # the loop's grid: tick k at t = (k - run_in_ticks) / rate
     t_grid = (np.arange(n) - round(run_in * rate)) / rate
-    out.max_diff["t"], i_t = _max_abs(cols["t"], t_grid)
-    if out.max_diff["t"] > 1e-9:
+    out.max_diff[Col.T], i_t = _max_abs(cols[Col.T], t_grid)
+    if out.max_diff[Col.T] > 1e-9:
         out.problems.append(
-            f"t is off the tick grid by up to {out.max_diff['t']:.3g} s (tick {i_t})"
+            f"t is off the tick grid by up to {out.max_diff[Col.T]:.3g} s (tick {i_t})"
         )
     try:
         forcing = build_forcing(exp, int(a["realization"]), run_in)
@@ -170,7 +173,7 @@ def verify_record(
     y = np.empty(n)
     kc = np.empty(n)
     wb = np.empty(n)
-    u = cols["u"].astype(float)
+    u = cols[Col.U].astype(float)
     for k in range(n):  # what TrackingTask.tick does, on the recorded grid and input
         tk = float(t_grid[k])
         ft[k] = forcing.value(tk)
@@ -178,7 +181,7 @@ def verify_record(
         kc[k], wb[k] = ce.params(tk)
         ce.step(float(u[k]), tk, dt)
     e = ft - y
-    for name, mine in (("ft", ft), ("y", y), ("e", e), ("Kc", kc), ("wb", wb)):
+    for name, mine in ((Col.FT, ft), (Col.Y, y), (Col.E, e), (Col.KC, kc), (Col.WB, wb)):
         diff, _i = _max_abs(cols[name], mine)
         out.max_diff[name] = diff
         if diff > tolerance_deg:
@@ -199,11 +202,11 @@ def _timing(rec: RunRecord, lab: LabConfig, out: Verification) -> None:
     """The stall checks, and a record that calls itself valid must pass them."""
     d = rec.data
     lim = lab.stall_limits
-    missed = int(np.count_nonzero(d["timing/missed"])) if "timing/missed" in d else 0
-    wake = np.asarray(d.get("timing/wake_ns", np.empty(0)), dtype=np.int64)
+    missed = int(np.count_nonzero(d[Col.MISSED])) if Col.MISSED in d else 0
+    wake = np.asarray(d.get(Col.WAKE_NS, np.empty(0)), dtype=np.int64)
     gap = float(np.max(np.diff(wake))) * 1e-9 if wake.size > 1 else 0.0
-    age = np.asarray(d.get("input/age_s", np.empty(0)), dtype=float)
-    valid_in = np.asarray(d.get("input/valid", np.ones(age.shape)), dtype=bool)
+    age = np.asarray(d.get(Col.AGE_S, np.empty(0)), dtype=float)
+    valid_in = np.asarray(d.get(Col.VALID, np.ones(age.shape)), dtype=bool)
     ages = age[valid_in & np.isfinite(age)]
     oldest = float(ages.max()) if ages.size else 0.0
     out.timing = {"missed_ticks": missed, "max_gap_s": gap, "max_input_age_s": oldest}
@@ -219,6 +222,6 @@ def _timing(rec: RunRecord, lab: LabConfig, out: Verification) -> None:
         out.problems.append(
             f"valid, but a {oldest:.3f} s old input exceeds the limit {lim.max_input_age_s:g} s"
         )
-    kinds = [k for k in d.get("faults/kind", []) if k != "recovered"]
+    kinds = [k for k in d.get(EventCol.FAULT_KIND, []) if k != "recovered"]
     if kinds:
         out.problems.append(f"valid, but the record lists faults: {', '.join(sorted(set(kinds)))}")
