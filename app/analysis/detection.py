@@ -8,8 +8,8 @@ Conventions (documented decisions where the seed is silent):
   starts at ``t = 0``). NaN samples never trigger and are left out of sigma and variances.
 - sigma is the standard deviation (about the window mean) over the steady-state window
   ``0 <= t < steady_state_s`` of the record (or the definitions' override, see
-  `Definitions.steady_window`); thresholds apply to the magnitude about zero, ``|x| > n * sigma``, strictly
-  greater: a sample exactly at the threshold does not trigger.
+  `Definitions.steady_window`); thresholds apply to the magnitude about zero,
+  ``|x| > n * sigma``, strictly greater: a sample exactly at the threshold does not trigger.
 - Scanning starts at ``scan_start_s`` and the run is categorised at its first crossing.
 - The ROI starts at ``t_a``, the moment the sigmoid completes ``roi_start_fraction`` of the
   transition (``M`` for 0.5), and ends at the first button press; both ends are inclusive.
