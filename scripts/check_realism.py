@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = {(r["display"], r["case"]): r for r in read_csv(report / "summary.csv")}
     lags = {(r["display"], float(r["G"]), r["quantity"]): r for r in read_csv(report / "lags.csv")}
-    rmse = {(r["display"], r["participant"]): r for r in read_csv(report / "rmse.csv")}
+    rmse = {r["display"]: r for r in read_csv(report / "rmse_display.csv")}
 
     wc: dict[str, dict[str, list[float]]] = {d: {} for d in DISPLAYS}
     pm: dict[str, dict[str, list[float]]] = {d: {} for d in DISPLAYS}
@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((name, _fmt(ours), _fmt(seed), target, "yes" if ok else "NO"))
 
     for d in DISPLAYS:
-        ours = float(rmse.get((d, "mean"), {}).get("rmse_mean_deg", "nan") or "nan")
+        ours = float(rmse.get(d, {}).get("rmse_mean_deg", "nan") or "nan")
         seed = SEED_RMSE_MEAN[d]
         check(f"RMSE 0-30 s, {d} [deg]", ours, seed, abs(ours - seed) <= 0.1 * seed, "+/-10 %")
     comp_lag = []
