@@ -242,18 +242,7 @@ def markdown_section(result: IdentificationOutput, level: int = 2, link_prefix: 
         "w_c and phi_m are compared with the same seed values.\n"
     )
     lines.append(f"{h} Per participant\n")
-    cols = (
-        "K_p",
-        "tau_L_s",
-        "tau_e_s",
-        "w_nm_rad_s",
-        "zeta_nm",
-        "vaf_pct",
-        "wc_rad_s",
-        "phim_deg",
-        "wc_np_rad_s",
-        "phim_np_deg",
-    )
+    cols = tuple(QUANTITIES)  # every identified quantity, in the summary's order
     header = (
         "| participant | display | window | runs | "
         + " | ".join(QUANTITIES[c] for c in cols)
