@@ -236,6 +236,23 @@ def remnant_variance_integral(
     return float(finite + tail)
 
 
+def _remnant_terms(
+    pilot: PilotParams,
+    Kc: float,
+    wb: float,
+    amp_deg: tuple[float, ...] | np.ndarray,
+    w_rad: tuple[float, ...] | np.ndarray,
+    tau_n: float,
+    delay: str,
+) -> tuple[float, float]:
+    """``sigma_uft^2`` of the multisine in ``u`` and Eq. C.8's denominator integral."""
+    amp = np.asarray(amp_deg, dtype=float)
+    w = np.asarray(w_rad, dtype=float)
+    u_ft, _ = closed_loop_u_responses(w, pilot, Kc, wb, delay)
+    sigma_uft2 = float(np.sum(amp**2 / 2.0 * np.abs(u_ft) ** 2))
+    return sigma_uft2, remnant_variance_integral(pilot, Kc, wb, tau_n, delay)
+
+
 def remnant_gain(
     P_n: float,
     pilot: PilotParams,
@@ -272,11 +289,7 @@ def remnant_gain(
     """
     if not 0.0 <= P_n < 1.0:
         raise ValueError(f"P_n must be in [0, 1), got {P_n}")
-    amp = np.asarray(amp_deg, dtype=float)
-    w = np.asarray(w_rad, dtype=float)
-    u_ft, _ = closed_loop_u_responses(w, pilot, Kc, wb, delay)
-    sigma_uft2 = float(np.sum(amp**2 / 2.0 * np.abs(u_ft) ** 2))
-    integral = remnant_variance_integral(pilot, Kc, wb, tau_n, delay)
+    sigma_uft2, integral = _remnant_terms(pilot, Kc, wb, amp_deg, w_rad, tau_n, delay)
     return math.sqrt(P_n / (1.0 - P_n) * math.pi * sigma_uft2 / integral)
 
 
@@ -319,11 +332,7 @@ def remnant_gain_for_vaf(
     """
     if not 0.0 < vaf <= 1.0:
         raise ValueError(f"vaf must be in (0, 1], got {vaf}")
-    amp = np.asarray(amp_deg, dtype=float)
-    w = np.asarray(w_rad, dtype=float)
-    u_ft, _ = closed_loop_u_responses(w, pilot, Kc, wb, delay)
-    sigma_uft2 = float(np.sum(amp**2 / 2.0 * np.abs(u_ft) ** 2))
-    integral = remnant_variance_integral(pilot, Kc, wb, tau_n, delay)
+    sigma_uft2, integral = _remnant_terms(pilot, Kc, wb, amp_deg, w_rad, tau_n, delay)
     rest = 1.0 - vaf
     denom = 1.0 / (4.0 * tau_n) - rest * integral / math.pi
     if denom <= 0.0:
