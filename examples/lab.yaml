@@ -12,6 +12,8 @@ loop:
   max_catchup_ticks: 3      # a tick later than this many periods is counted as missed
   flush_interval_s: 0.5     # the record is flushed at least this often, s (<= 1: a crash loses less)
   switch_interval_us: 200.0 # sys.setswitchinterval of the loop process, us (GIL hand-over)
+  prepare_lead_us: 500      # the tick's input-free part runs this long before its deadline, us (0: after)
+  spin_whole_period: auto   # never sleep between ticks: auto (when the loop has a CPU of its own), always, never
 
 screen:
   mode: offscreen           # offscreen (SDL dummy), window, fullscreen or none
@@ -39,8 +41,8 @@ stick:
   device_rate_hz: 100.0     # the stick's send rate, Hz
   stale_periods: 5          # silent for more than this many device periods: a stale fault
   stale_value: neutral      # input while stale: neutral (0) or hold (last valid value)
-  can_receive: thread       # CAN input: a receive thread, or poll (read the bus inside the tick)
-  sim_sender: thread        # the simulated stick's CAN sender: thread, or process (its own)
+  can_receive: process      # CAN input: a receive process (shared memory), thread, or poll (in the tick)
+  sim_sender: process       # the simulated stick (pilot + sender): process (its own), or thread
   can:
     profile: j1939-bjm1     # j1939-bjm1, lab, or a YAML mapping file for a user DBC
     interface: virtual      # python-can interface: socketcan, pcan, kvaser, vector, virtual ...
@@ -53,6 +55,7 @@ realtime:                   # opt-in settings of the loop process; each reports 
   sched_fifo: false         # SCHED_FIFO real-time scheduling (needs CAP_SYS_NICE or rtprio)
   fifo_priority: 50         # its priority, 1..99
   cpu_affinity: []          # CPUs the loop process may run on, e.g. [3]
+  isolate_loop_cpu: true    # during a run the loop has a CPU (the last, or cpu_affinity) to itself
   cpu_dma_latency: false    # hold /dev/cpu_dma_latency at 0 (no deep C-states)
   lock_memory: false        # mlockall the loop process
 

@@ -10,6 +10,7 @@ received); what the loop uses in its place is the task's decision.
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
 import random
 import time
 from collections.abc import Callable
@@ -26,6 +27,7 @@ from hardware.bus import open_bus
 from hardware.codec import Profile
 from hardware.device import ButtonEdge, DeviceError, Fault, InputDevice, StickSample
 from hardware.profiles import load_profile
+from hardware.receive_process import ProfileSpec, ReceiverProcess
 from hardware.receiver import Receiver, ReceiverConfig
 from hardware.sender import StickSender
 
@@ -56,9 +58,12 @@ class CanInputDevice(InputDevice):
         Nominal period of the stick's frames; staleness is judged in these periods.
     stale_periods : float
         The stick is stale (``valid=False``, a ``stale`` fault) when silent for more periods.
-    receive : {"thread", "poll"}
+    receive : {"thread", "poll", "process"}
         ``"thread"``: a receive thread; ``"poll"``: no thread, :meth:`latest` reads what
-        is waiting on the bus without blocking (the loop process then has one thread).
+        is waiting on the bus without blocking (the loop process then has one thread);
+        ``"process"``: the receiver runs in a process of its own and the loop-facing calls
+        read shared memory (:mod:`hardware.receive_process`; needs a profile by name or
+        file and no ``bus``).
     bus : can.BusABC, optional
         An open bus to use instead of opening one; it is not shut down by :meth:`stop`.
     bus_filters : bool, optional
@@ -82,14 +87,18 @@ class CanInputDevice(InputDevice):
         device_period_s: float = 0.01,
         stale_periods: float = 5,
         bus: can.BusABC | None = None,
-        receive: Literal["thread", "poll"] = "thread",
+        receive: Literal["thread", "poll", "process"] = "thread",
         bus_filters: bool | None = None,
         bus_options: dict[str, Any] | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
+        self._profile_spec: ProfileSpec | None = None
         if isinstance(profile, Profile):
             self.profile = profile
         else:
+            self._profile_spec = ProfileSpec(
+                str(profile), stick_sa, button_sa, float(max_deflection_deg)
+            )
             self.profile = load_profile(
                 profile,
                 stick_sa=stick_sa,
@@ -100,10 +109,21 @@ class CanInputDevice(InputDevice):
         self.channel = channel
         self.bitrate = bitrate
         self.period_s = device_period_s
-        if receive not in ("thread", "poll"):
-            raise DeviceError(f"receive {receive!r}: expected 'thread' or 'poll'")
+        if receive not in ("thread", "poll", "process"):
+            raise DeviceError(f"receive {receive!r}: expected 'thread', 'poll' or 'process'")
+        if receive == "process" and interface == "virtual":
+            raise DeviceError(
+                "receive 'process' needs a bus that crosses processes; python-can's "
+                "'virtual' bus lives inside one (use socketcan, udp_multicast, ...)"
+            )
+        if receive == "process" and (bus is not None or self._profile_spec is None):
+            raise DeviceError(
+                "receive 'process' opens its own bus from a profile name or file: "
+                "pass neither an open bus nor a loaded profile"
+            )
         self.receive = receive
         self.config = ReceiverConfig(period_s=device_period_s, stale_periods=stale_periods)
+        self._stale_after_ns = self.config.stale_after_ns
         self._bus = bus
         self._owns_bus = bus is None
         self._bus_filters = (
@@ -112,6 +132,7 @@ class CanInputDevice(InputDevice):
         self._bus_options = dict(bus_options or {})
         self._clock = clock
         self._receiver: Receiver | None = None
+        self._process: ReceiverProcess | None = None
 
     @property
     def bus(self) -> can.BusABC | None:
@@ -132,7 +153,21 @@ class CanInputDevice(InputDevice):
         DeviceError
             The bus cannot be opened; names interface and channel.
         """
-        if self._receiver is not None:
+        if self._receiver is not None or self._process is not None:
+            return
+        if self.receive == "process":
+            assert self._profile_spec is not None
+            proc = ReceiverProcess(
+                self.interface,
+                self.channel,
+                self.bitrate,
+                self._profile_spec,
+                self.config,
+                filters=self._bus_filters,
+                bus_options=self._bus_options,
+            )
+            proc.start()
+            self._process = proc
             return
         if self._bus is None:
             self._bus = open_bus(
@@ -153,6 +188,9 @@ class CanInputDevice(InputDevice):
 
     def stop(self) -> None:
         """Stop the receiver and shut down a bus this device opened; safe twice."""
+        if self._process is not None:
+            self._process.stop()
+            self._process = None
         if self._receiver is not None:
             self._receiver.stop()
             self._receiver = None
@@ -162,6 +200,9 @@ class CanInputDevice(InputDevice):
 
     def drain_stale(self) -> None:
         """Forget edges and faults from before the run; still-present faults are re-reported."""
+        if self._process is not None:
+            self._process.drain_stale()
+            return
         receiver = self.receiver
         if self.receive == "poll":
             while receiver.poll():  # what queued up before the run is read, then forgotten
@@ -170,6 +211,12 @@ class CanInputDevice(InputDevice):
 
     def latest(self, now_ns: int) -> StickSample:
         """Newest sample; ``valid=False`` (angle untouched) when stale."""
+        proc = self._process
+        if proc is not None:
+            s = proc.sample()
+            if s.valid and (s.seq == 0 or now_ns - s.recv_ns > self._stale_after_ns):
+                return StickSample(s.angle_deg, False, s.device_ts, s.recv_ns, s.seq)
+            return s
         receiver = self.receiver
         if self.receive == "poll":
             receiver.poll(now_ns)
@@ -178,12 +225,22 @@ class CanInputDevice(InputDevice):
             return replace(sample, valid=False)
         return sample
 
+    def warm(self) -> None:
+        """With the receiver in its own process: read the shared block (see
+        :meth:`InputDevice.warm`); the thread and poll designs have nothing to warm."""
+        if self._process is not None:
+            self._process.warm()
+
     def drain_edges(self) -> list[ButtonEdge]:
         """Every press and release since the previous call, oldest first."""
+        if self._process is not None:
+            return self._process.drain_edges()
         return self.receiver.drain_edges()
 
     def drain_faults(self) -> list[Fault]:
         """Every fault since the previous call; restarts a receiver thread that died."""
+        if self._process is not None:
+            return self._process.drain_faults()
         receiver = self.receiver
         if self.receive == "thread":
             receiver.ensure_running()
@@ -216,9 +273,9 @@ class CanRoutedDevice(InputDevice):
         process of its own, as a real stick is a device of its own, so it takes no GIL
         time from the loop; the round trip then needs a bus that crosses processes
         (``udp_multicast`` on a random local port unless ``interface`` says otherwise).
-        What the sender sends is handed over in a small shared block (angle, button); a
-        press and a release within one send period would merge (the simulated pilot
-        holds its button for 0.3 s).
+        ``inner`` then moves to the sender process too (it must pickle) and is stepped
+        there, before every frame, through each row the display showed (handed over in
+        shared memory), so its work is no part of the loop's tick either.
     **device_options
         Passed to :class:`CanInputDevice` (``stale_periods``, ``receive``, ...).
     """
@@ -239,7 +296,8 @@ class CanRoutedDevice(InputDevice):
         self.inner = inner
         self.period_s = device_period_s if device_period_s is not None else inner.period_s
         self.sender_kind = sender
-        if sender == "process" and interface == "virtual":
+        crosses = sender == "process" or device_options.get("receive") == "process"
+        if crosses and interface == "virtual":
             # python-can's virtual bus lives inside one process; UDP multicast crosses them
             interface, channel = "udp_multicast", _UDP_GROUP
             options = dict(device_options.pop("bus_options", None) or {})
@@ -266,16 +324,21 @@ class CanRoutedDevice(InputDevice):
         return self._sender
 
     def start(self) -> None:
-        """Start ``inner``, the receiving device, then the sender."""
+        """Start the receiving device, then the sender and ``inner`` (there or here)."""
         if self._sender is not None or self._proc is not None:
             return
-        self.inner.start()
         self.device.start()
         if self.sender_kind == "process":
             dev = self.device
+            if dev._profile_spec is None:
+                dev.stop()
+                raise DeviceError(
+                    "sender 'process' loads its profile by name or file: "
+                    "pass a profile name, not a loaded profile"
+                )
             self._proc = _SenderProcess(
                 dev.interface, dev.channel, dev.bitrate, dev._bus_options,
-                self._profile_arg, self.period_s,
+                dev._profile_spec, self.period_s, self.inner,
             )  # fmt: skip
             try:
                 self._proc.start()
@@ -284,6 +347,7 @@ class CanRoutedDevice(InputDevice):
                 self._proc = None
                 raise
             return
+        self.inner.start()
         try:
             self._tx_bus = open_bus(self.device.interface, self.device.channel, self.device.bitrate)
         except DeviceError:
@@ -295,30 +359,33 @@ class CanRoutedDevice(InputDevice):
     def stop(self) -> None:
         """Stop sender, receiver and ``inner``; safe twice."""
         if self._proc is not None:
-            self._proc.stop()
+            self._proc.stop()  # stops ``inner`` there
             self._proc = None
         if self._sender is not None:
             self._sender.stop()
             self._sender = None
+            self.inner.stop()
         if self._tx_bus is not None:
             self._tx_bus.shutdown()
             self._tx_bus = None
         self.device.stop()
-        self.inner.stop()
 
     def drain_stale(self) -> None:
         self.inner.drain_stale()
         self.device.drain_stale()
 
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
-        """Step ``inner`` and hand its newest values to the sender (never blocks)."""
-        self.inner.observe(t, ft_deg, y_deg, now_ns)
+        """Step ``inner`` and hand its newest values to the sender (never blocks).
+
+        With the sender in a process of its own, ``inner`` lives there too: this only
+        writes what the display showed into shared memory, and the sender process steps
+        ``inner`` through every row before each frame it sends.
+        """
         proc = self._proc
         if proc is not None:
-            for edge in self.inner.drain_edges():
-                proc.pressed = edge.pressed
-            proc.angle = self.inner.latest(now_ns).angle_deg
+            proc.rows.push(t, ft_deg, y_deg, now_ns)
             return
+        self.inner.observe(t, ft_deg, y_deg, now_ns)
         sender = self._sender
         if sender is None:
             return
@@ -332,6 +399,11 @@ class CanRoutedDevice(InputDevice):
     def latest(self, now_ns: int) -> StickSample:
         return self.device.latest(now_ns)
 
+    def warm(self) -> None:
+        self.device.warm()
+        if self._proc is not None:
+            _ = self._proc.rows.count[0]  # touched for the caches (see InputDevice.warm)
+
     def drain_edges(self) -> list[ButtonEdge]:
         return self.device.drain_edges()
 
@@ -343,6 +415,66 @@ class CanRoutedDevice(InputDevice):
 _UDP_GROUP = "239.74.163.2"
 #: how long the sender process may take to come up (imports python-can and cantools)
 _SENDER_START_S = 20.0
+#: display rows the loop can be ahead of the sender process (40 s at 100 Hz, 4 s at 1 kHz)
+_DISPLAY_ROWS = 4096
+
+
+class _DisplayRows:
+    """What the display showed, tick by tick: written by the loop, read by the sender process.
+
+    A ring of ``(t, f_t, y, now_ns)`` in shared memory with a count published after each
+    row, so the reader reads only complete rows and the writer never waits.
+    """
+
+    def __init__(self, ctx: Any, n: int = _DISPLAY_ROWS) -> None:
+        self.n = n
+        self.values = ctx.RawArray("d", 3 * n)
+        self.ns = ctx.RawArray("q", n)
+        self.count = ctx.RawArray("q", 1)
+
+    def push(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
+        k = self.count[0]
+        i = k % self.n
+        j = 3 * i
+        values = self.values
+        values[j] = t
+        values[j + 1] = ft_deg
+        values[j + 2] = y_deg
+        self.ns[i] = now_ns
+        self.count[0] = k + 1
+
+
+class _Follower:
+    """In the sender process: steps ``inner`` through every new display row, then sets the
+    sender's values (each button change queued), as :meth:`CanRoutedDevice.observe` does in
+    the thread design."""
+
+    def __init__(self, inner: InputDevice, rows: _DisplayRows) -> None:
+        self.inner = inner
+        self.rows = rows
+        self.seen = 0
+        self.lost = 0
+        self.now_ns = 0
+
+    def __call__(self, sender: StickSender) -> None:
+        rows, inner = self.rows, self.inner
+        count = rows.count[0]
+        if count - self.seen > rows.n:  # fell a whole ring behind: the oldest rows are gone
+            self.lost += count - rows.n - self.seen
+            self.seen = count - rows.n
+        values, ns, n = rows.values, rows.ns, rows.n
+        for k in range(self.seen, count):
+            i = k % n
+            j = 3 * i
+            self.now_ns = ns[i]
+            inner.observe(values[j], values[j + 1], values[j + 2], self.now_ns)
+        self.seen = count
+        sample = inner.latest(self.now_ns)
+        angle = sample.angle_deg
+        valid = sample.valid or sample.seq == 0  # no sample yet: a stick at rest
+        for edge in inner.drain_edges():
+            sender.set(angle, edge.pressed, valid)
+        sender.set(angle, sender.pressed, valid)
 
 
 def _sender_main(
@@ -350,25 +482,26 @@ def _sender_main(
     channel: str,
     bitrate: int | None,
     bus_options: dict[str, Any],
-    profile: str | Profile,
+    profile: ProfileSpec,
     period_s: float,
-    shared: Any,
+    inner: InputDevice,
+    rows: _DisplayRows,
     ready: Any,
     stop: Any,
 ) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the owner decides when the stick stops
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     import os
 
     parent = os.getppid()
-    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    prof = profile.load()
     opts = {k: v for k, v in bus_options.items() if k != "receive_own_messages"}
     bus = open_bus(interface, channel, bitrate, **opts)
+    inner.start()
     try:
-        sender = StickSender(
-            bus, prof, period_s, source=lambda _t: (float(shared[0]), bool(shared[1]))
-        )
+        sender = StickSender(bus, prof, period_s, feed=_Follower(inner, rows))
         sender.start()
         ready.set()
         while not stop.wait(0.2):
@@ -376,11 +509,13 @@ def _sender_main(
                 break
         sender.stop()
     finally:
+        inner.stop()
         bus.shutdown()
 
 
 class _SenderProcess:
-    """The simulated stick's sender as a process of its own (see :class:`CanRoutedDevice`)."""
+    """The simulated stick, and its sender, as a process of its own (see
+    :class:`CanRoutedDevice`)."""
 
     def __init__(
         self,
@@ -388,40 +523,30 @@ class _SenderProcess:
         channel: str,
         bitrate: int | None,
         bus_options: dict[str, Any],
-        profile: str | Profile,
+        profile: ProfileSpec,
         period_s: float,
+        inner: InputDevice,
     ) -> None:
         ctx = mp.get_context("spawn")
-        # angle, button: written by the loop, read by the sender; no lock, each is one double
-        self._shared = ctx.RawArray("d", 2)
+        self.rows = _DisplayRows(ctx)
         self._ready = ctx.Event()
         self._stop = ctx.Event()
         self._proc = ctx.Process(
             target=_sender_main,
-            args=(interface, channel, bitrate, bus_options, profile, period_s,
-                  self._shared, self._ready, self._stop),
+            args=(interface, channel, bitrate, bus_options, profile, period_s, inner,
+                  self.rows, self._ready, self._stop),
             name="trackexp-stick-sender",
             daemon=True,
         )  # fmt: skip
 
-    @property
-    def angle(self) -> float:
-        return float(self._shared[0])
-
-    @angle.setter
-    def angle(self, value: float) -> None:
-        self._shared[0] = value
-
-    @property
-    def pressed(self) -> bool:
-        return bool(self._shared[1])
-
-    @pressed.setter
-    def pressed(self, value: bool) -> None:
-        self._shared[1] = 1.0 if value else 0.0
-
     def start(self) -> None:
-        self._proc.start()
+        try:
+            self._proc.start()
+        except (TypeError, AttributeError, pickle.PicklingError) as exc:
+            raise DeviceError(
+                f"the simulated stick cannot be moved to a sender process ({exc}); "
+                "use sender 'thread'"
+            ) from None
         deadline = time.monotonic() + _SENDER_START_S
         while not self._ready.wait(0.05):
             if not self._proc.is_alive() or time.monotonic() > deadline:
@@ -433,6 +558,8 @@ class _SenderProcess:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._proc.pid is None:
+            return
         self._proc.join(2.0)
         if self._proc.is_alive():
             self._proc.kill()

@@ -111,6 +111,14 @@ class InputDevice(ABC):
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:  # noqa: B027
         """What the screen shows at measurement time ``t`` (simulated participants only)."""
 
+    def warm(self) -> None:  # noqa: B027 - optional hook
+        """Touch what the next :meth:`latest` will read, without taking any input.
+
+        Called just before a tick's deadline, so that the read after the deadline finds
+        its code and data in the caches. It must not consume or stamp input: a device
+        that reads the bus in :meth:`latest` does nothing here.
+        """
+
     def __enter__(self) -> InputDevice:
         self.start()
         return self

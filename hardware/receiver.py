@@ -285,30 +285,44 @@ class Receiver:
                     return
 
     def _loop(self) -> None:
-        cfg = self.config
         while not self._stop.is_set():
-            if self._rereport:
-                self._rereport = False
-                self._report_active(self._clock())
-            try:
-                msg = self.bus.recv(timeout=self._poll_s)
-            except (can.CanError, OSError) as exc:
-                now = self._clock()
-                if not self._bus_failed:
-                    self._bus_failed = True
-                    self._fault("bus_off", f"receive failed: {type(exc).__name__}: {exc}", now)
-                self._check_stale(now)
-                delay = self._backoff_s
-                self._backoff_s = min(self._backoff_s * 2, cfg.backoff_max_s)
-                self._stop.wait(delay)
-                continue
+            self.serve(self._poll_s, self._stop.wait)
+
+    def serve(self, timeout_s: float, wait: Callable[[float], object] = time.sleep) -> bool:
+        """Wait up to ``timeout_s`` for one frame and handle it; True if one came.
+
+        One turn of a receive loop that owns its thread (the receive thread, or a
+        receive process): the frame is stamped when it arrives, and staleness and the
+        bus state are checked on every turn. After a failed receive it waits the
+        back-off with ``wait`` (the thread's stop event, so that stopping is prompt).
+        """
+        cfg = self.config
+        if not self._polled:
+            self._polled = True
+            self._last_stick_ns = self._clock()
+        if self._rereport:
+            self._rereport = False
+            self._report_active(self._clock())
+        try:
+            msg = self.bus.recv(timeout=timeout_s)
+        except (can.CanError, OSError) as exc:
             now = self._clock()
-            if msg is not None:
-                self._received(msg, now)
+            if not self._bus_failed:
+                self._bus_failed = True
+                self._fault("bus_off", f"receive failed: {type(exc).__name__}: {exc}", now)
             self._check_stale(now)
-            if now >= self._next_state_check_ns:
-                self._next_state_check_ns = now + round(cfg.state_check_s * 1e9)
-                self._check_state(now)
+            delay = self._backoff_s
+            self._backoff_s = min(self._backoff_s * 2, cfg.backoff_max_s)
+            wait(delay)
+            return False
+        now = self._clock()
+        if msg is not None:
+            self._received(msg, now)
+        self._check_stale(now)
+        if now >= self._next_state_check_ns:
+            self._next_state_check_ns = now + round(cfg.state_check_s * 1e9)
+            self._check_state(now)
+        return msg is not None
 
     def _report_active(self, now: int) -> None:
         if self._stale:

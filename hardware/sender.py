@@ -41,6 +41,10 @@ class StickSender:
     source : callable, optional
         ``source(t) -> (angle_deg, pressed)`` evaluated at every deadline with the nominal
         time ``t = k * period_s``; without it the values given to :meth:`set` are sent.
+    feed : callable, optional
+        ``feed(sender)`` called at every deadline before sending, to :meth:`set` what is
+        to go (every button change queued): how a device that runs in the sender's own
+        process, such as the simulated pilot, hands over its values.
     clock : callable
         Monotonic ns clock.
 
@@ -59,6 +63,7 @@ class StickSender:
         period_s: float,
         source: Source | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
+        feed: Callable[[StickSender], None] | None = None,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
@@ -66,6 +71,7 @@ class StickSender:
         self.profile = profile
         self.period_s = period_s
         self.source = source
+        self.feed = feed
         self._clock = clock
         self._state: tuple[float, bool, bool] = (0.0, False, True)
         self._presses: deque[bool] = deque()
@@ -157,6 +163,8 @@ class StickSender:
             if self.source is not None:
                 angle, pressed = self.source(k * self.period_s)
                 self.set(angle, pressed)
+            if self.feed is not None:
+                self.feed(self)
             self.send_once()
             k += 1
             behind_ns = self._clock() - (t0 + k * period_ns)

@@ -205,23 +205,27 @@ def part_run(seconds: float) -> None:
     print()
 
 
-#: design name -> lab settings (the baseline is the loop process as it was before issue 15)
+#: the loop process as it was before issue 15 (and what every design below changes)
+_BEFORE: dict[str, object] = {
+    "stick.can_receive": "thread",
+    "stick.sim_sender": "thread",
+    "loop.prepare_lead_us": 0,
+    "realtime.isolate_loop_cpu": False,
+}
+_PROCESSES = {"stick.can_receive": "process", "stick.sim_sender": "process"}
+_WARM_OWN_CPU = {"loop.prepare_lead_us": 500, "realtime.isolate_loop_cpu": True}
+
+#: design name -> lab settings over _BEFORE
 DESIGNS: dict[str, dict[str, object]] = {
-    "baseline: rx thread + tx thread": {
-        "stick.can_receive": "thread",
-        "stick.sim_sender": "thread",
-    },
-    "rx polled in tick + tx thread": {"stick.can_receive": "poll", "stick.sim_sender": "thread"},
-    "rx thread + tx process": {"stick.can_receive": "thread", "stick.sim_sender": "process"},
+    "baseline: rx thread + tx thread": {},
     "rx polled + tx process (1 thread)": {
         "stick.can_receive": "poll",
         "stick.sim_sender": "process",
     },
-    "rx polled + tx thread, switch 5 ms": {
-        "stick.can_receive": "poll",
-        "stick.sim_sender": "thread",
-        "loop.switch_interval_us": 5000.0,
-    },
+    "rx process + tx process": _PROCESSES,
+    "rx + tx process, prepare 500 us": {**_PROCESSES, "loop.prepare_lead_us": 500},
+    "rx + tx process, prepare, own CPU": {**_PROCESSES, **_WARM_OWN_CPU},
+    "rx + tx thread, prepare, own CPU": _WARM_OWN_CPU,
 }
 
 
@@ -235,7 +239,9 @@ def _design_run(settings: dict[str, object], rate: int, seconds: float):
         {"measurement_s": meas, "M_s": meas / 2, "steady_state_s": min(30.0, meas / 2)},
     )
     lab = load_config(
-        LabConfig, None, {"screen.mode": "offscreen", "loop.rate_hz": rate, **settings}
+        LabConfig,
+        None,
+        {"screen.mode": "offscreen", "loop.rate_hz": rate, **_BEFORE, **settings},
     )
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d, open_presenter(lab, "compensatory") as presenter:

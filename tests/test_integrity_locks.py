@@ -232,3 +232,26 @@ def test_analyze_names_a_partial_that_is_still_recording(tmp_path: Path) -> None
         w.finish({"complete": True})
     finally:
         lock.release()
+
+
+def test_resume_says_an_unlisted_partial_is_still_recording(tmp_path: Path) -> None:
+    """A partial no attempt names, whose writer is alive: in progress, not "not recoverable"."""
+    from app.session.manifest import Manifest
+    from app.session.runner import reconcile
+
+    final = tmp_path / "stray.h5"
+    lock = reserve_record(tmp_path, "stray")
+    try:
+        w = RecordWriter(final, _attrs(), expected_ticks=100)
+        w.append_ticks(_rows(20))
+        w.flush()
+        m = Manifest("s1", 1, "exp", "exp", {}, "", "", [], 1, ["compensatory"], "test", "", "")
+        (line,) = reconcile(tmp_path, m)
+        assert line == (
+            f"{w.partial.name}: partial record not in the manifest, recording in progress "
+            f"by pid {os.getpid()}; left as it is"
+        )
+        assert "not recoverable" not in line and w.partial.exists()
+        w.finish({"complete": True})
+    finally:
+        lock.release()

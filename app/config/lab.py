@@ -30,6 +30,14 @@ class LoopConfig:
     #: sys.setswitchinterval of the loop process: how long a thread may hold the GIL
     #: while the loop waits for it (matters only while the process has other threads)
     switch_interval_us: Annotated[float, Field(ge=10, le=100_000)] = 200.0
+    #: the part of a tick that needs no input (forcing, CE coefficients) runs this long
+    #: before the deadline, which also warms the caches for the tick; 0: after the wake-up
+    prepare_lead_us: Annotated[int, Field(ge=0, le=5_000)] = 500
+    #: spin through the whole period instead of sleeping first. Why: on a virtual machine
+    #: a CPU that sleeps is given away, and waking it again can take milliseconds.
+    #: "auto": when the loop has a CPU to itself (realtime.isolate_loop_cpu) and is not
+    #: under SCHED_FIFO (where spinning would starve the kernel's own work on that CPU)
+    spin_whole_period: Literal["auto", "always", "never"] = "auto"
 
 
 @dataclass(frozen=True, config=_STRICT)
@@ -89,12 +97,14 @@ class StickConfig:
     #: silent for more than this many device periods -> stale fault
     stale_periods: Annotated[int, Field(ge=1, le=1000)] = 5
     stale_value: Literal["neutral", "hold"] = "neutral"
-    #: CAN input: "thread" runs a receive thread in the loop process; "poll" reads the bus
-    #: inside the tick without blocking (no thread, but the decode joins the tick's work).
-    #: scripts/bench_loop.py --part designs measures both (README: the loop process's design)
-    can_receive: Literal["poll", "thread"] = "thread"
-    #: the simulated stick's CAN sender: a thread of the loop process, or a process of its own
-    sim_sender: Literal["thread", "process"] = "thread"
+    #: CAN input: "process" runs the receiver in a process of its own and the loop reads
+    #: shared memory; "thread" runs a receive thread in the loop process; "poll" reads the
+    #: bus inside the tick without blocking (no thread, but the decode joins the tick's
+    #: work). scripts/bench_loop.py --part designs measures each (README: the loop's design)
+    can_receive: Literal["poll", "thread", "process"] = "process"
+    #: the simulated stick (pilot and CAN sender): a process of its own, as a real device
+    #: is, or in the loop process (the pilot then steps inside the tick, the sender a thread)
+    sim_sender: Literal["thread", "process"] = "process"
     can: CanConfig = field(default_factory=CanConfig)
 
 
@@ -109,6 +119,9 @@ class RealtimeConfig:
     ] = ()
     cpu_dma_latency: bool = False
     lock_memory: bool = False
+    #: during a real-time run the loop process has a CPU to itself (the last one allowed,
+    #: or ``cpu_affinity``) and trackexp's other processes keep off it (issue 15)
+    isolate_loop_cpu: bool = True
 
 
 @dataclass(frozen=True, config=_STRICT)

@@ -19,6 +19,7 @@ series there; at ``w_b = 0`` the update is exactly the double integrator's.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,6 +32,7 @@ __all__ = [
     "DYN2_SIMULATION",
     "GAIN_PLACEMENTS",
     "ControlledElement",
+    "StepCoefficients",
     "output",
     "zoh_matrices",
     "zoh_step",
@@ -153,6 +155,21 @@ def output(x1: float, x2: float, Kc: float, gain_on: str = "input") -> float:
     return x2 if gain_on == "input" else Kc * x2
 
 
+class StepCoefficients(NamedTuple):
+    """One step's discrete-time coefficients (:meth:`ControlledElement.coefficients`)."""
+
+    Kc: float
+    wb: float
+    #: exp(-wb dt)
+    e: float
+    #: dt * phi1(wb dt)
+    h: float
+    #: dt^2 * phi2(wb dt)
+    d2: float
+    #: Kc of the next tick (what the output placement's y uses)
+    Kc_next: float
+
+
 class ControlledElement:
     """The time-varying CE stepped once per loop tick.
 
@@ -236,16 +253,29 @@ class ControlledElement:
         float
             Output ``y`` at ``t + dt``.
         """
+        return self.advance(self.coefficients(t, dt), u)
+
+    def coefficients(self, t: float, dt: float) -> StepCoefficients:
+        """What :meth:`step` from ``t`` over ``dt`` needs, computed before the input is known.
+
+        The real-time loop computes these ahead of the tick's deadline, so that after the
+        deadline only :meth:`advance` (a few multiplications) waits on the input.
+        """
         Kc, wb = self.params(t)
         e, phi1, phi2 = _phi(wb * dt)
-        g = Kc * u if self._input else u
-        h = dt * phi1
+        Kc_next = Kc if self._input else self.params(t + dt)[0]
+        return StepCoefficients(Kc, wb, e, dt * phi1, dt * dt * phi2, Kc_next)
+
+    def advance(self, c: StepCoefficients, u: float) -> float:
+        """Advance by one step with input ``u`` and the step's :meth:`coefficients`; returns y."""
+        g = c.Kc * u if self._input else u
+        h = c.h
         x1 = self.x1
-        self.x1 = e * x1 + h * g
-        self.x2 = self.x2 + h * x1 + dt * dt * phi2 * g
+        self.x1 = c.e * x1 + h * g
+        self.x2 = self.x2 + h * x1 + c.d2 * g
         if self._input:
             return self.x2
         # Output placement: y(t + dt) uses the gain of the next tick, as the seed's
         # state-space block with time-varying C does.
-        self._Kc_state = self.params(t + dt)[0]
+        self._Kc_state = c.Kc_next
         return self._Kc_state * self.x2

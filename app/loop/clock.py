@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 __all__ = ["Clock", "MonotonicClock", "VirtualClock"]
@@ -13,7 +14,7 @@ class Clock(Protocol):
 
     def now_ns(self) -> int: ...
 
-    def sleep_until(self, deadline_ns: int) -> int: ...
+    def sleep_until(self, deadline_ns: int, prepare: Callable[[], object] | None = None) -> int: ...
 
 
 class MonotonicClock:
@@ -29,18 +30,33 @@ class MonotonicClock:
         How long before the deadline to stop sleeping and start spinning.
     """
 
-    def __init__(self, spin_margin_ns: int = 1_500_000) -> None:
+    def __init__(self, spin_margin_ns: int = 1_500_000, prepare_lead_ns: int = 0) -> None:
         self.spin_margin_ns = int(spin_margin_ns)
+        self.prepare_lead_ns = int(prepare_lead_ns)
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
-    def sleep_until(self, deadline_ns: int) -> int:
+    def sleep_until(self, deadline_ns: int, prepare: Callable[[], object] | None = None) -> int:
+        """Sleep, then spin, to ``deadline_ns``; returns the wake time.
+
+        ``prepare`` (the part of the next tick that needs no input) runs while spinning,
+        ``prepare_lead_ns`` before the deadline, so that it finds the tick's code and data
+        in the caches and the tick after the deadline does too. It is skipped when there is
+        no time left for it (the tick then does that part itself, after its wake-up).
+        """
         now = time.monotonic_ns()
         coarse = deadline_ns - self.spin_margin_ns - now
         if coarse > 0:
             time.sleep(coarse * 1e-9)
         now = time.monotonic_ns()
+        if prepare is not None and self.prepare_lead_ns > 0:
+            start = deadline_ns - self.prepare_lead_ns
+            if now < start:
+                while now < start:
+                    now = time.monotonic_ns()
+                prepare()
+                now = time.monotonic_ns()
         while now < deadline_ns:
             now = time.monotonic_ns()
         return now
@@ -52,7 +68,7 @@ class PlainSleepClock:
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
-    def sleep_until(self, deadline_ns: int) -> int:
+    def sleep_until(self, deadline_ns: int, prepare: Callable[[], object] | None = None) -> int:
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > 0:
             time.sleep(remaining * 1e-9)
@@ -75,7 +91,8 @@ class VirtualClock:
     def advance(self, ns: int) -> None:
         self._now += int(ns)
 
-    def sleep_until(self, deadline_ns: int) -> int:
+    def sleep_until(self, deadline_ns: int, prepare: Callable[[], object] | None = None) -> int:
+        # no real time to use: the tick prepares itself
         if deadline_ns > self._now:
             self._now = deadline_ns
         return self._now

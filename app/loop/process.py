@@ -40,7 +40,7 @@ from app.loop.ring import (
     STATE_RUNNING,
     StateRing,
 )
-from app.loop.rt_settings import RealtimeRequest, apply_realtime, fifo_active
+from app.loop.rt_settings import CpuPlan, RealtimeRequest, apply_realtime, fifo_active
 from app.loop.runner import gc_paused, run_ticks
 from app.loop.scheduler import Scheduler
 from app.loop.task import TrackingTask
@@ -67,6 +67,10 @@ class LoopParts:
     realtime: RealtimeRequest
     #: sys.setswitchinterval while the loop runs
     switch_interval_s: float = 0.0002
+    #: the tick's input-free part runs this long before the deadline (0: after the wake-up)
+    prepare_lead_us: float = 0.0
+    #: "auto", "always", "never": spin through the whole period rather than sleep first
+    spin_whole_period: str = "never"
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,7 @@ class _Args:
     tick_capacity: int
     event_capacity: int
     builder: LoopBuilder
+    cpus: CpuPlan | None
 
 
 def _main(args: _Args, conn: Connection) -> None:
@@ -119,11 +124,20 @@ def _main(args: _Args, conn: Connection) -> None:
         # later it holds the GIL for 30-60 ms and starves the CAN receiver into "stale"
         gc.collect()
         device.start()
-        rt = apply_realtime(parts.realtime)
+        # after the device's processes and threads exist: they keep the CPUs inherited
+        rt = apply_realtime(parts.realtime, args.cpus)
         margin = round(parts.spin_margin_us * 1000)
+        own_cpu = rt.report.get("cpu_affinity", "").startswith("applied: loop on CPU")
         if fifo_active():
             margin = min(margin, _FIFO_SPIN_NS)
-        clock = MonotonicClock(margin)
+            rt.report["spin"] = f"{margin / 1000:.0f} us before each deadline (SCHED_FIFO)"
+        elif parts.spin_whole_period == "always" or (parts.spin_whole_period == "auto" and own_cpu):
+            margin = 2 * 1_000_000_000 // parts.rate_hz  # never sleeps
+            rt.report["spin"] = "whole period" + (" (on a CPU of its own)" if own_cpu else "")
+        else:
+            rt.report["spin"] = f"{margin / 1000:.0f} us before each deadline"
+        lead = round(parts.prepare_lead_us * 1000)
+        clock = MonotonicClock(max(margin, lead), lead)
         sched = Scheduler(clock, parts.rate_hz, parts.max_catchup_ticks)
         conn.send(("ready", rt.report))
         header[H_STATE] = STATE_READY
@@ -169,12 +183,14 @@ def _main(args: _Args, conn: Connection) -> None:
 class LoopProcess:
     """Starts and talks to the loop process (main-process side)."""
 
-    def __init__(self, builder: LoopBuilder, ring: StateRing) -> None:
+    def __init__(self, builder: LoopBuilder, ring: StateRing, cpus: CpuPlan | None = None) -> None:
         ctx = mp.get_context("spawn")
         self.ring = ring
         self._conn, child = ctx.Pipe(duplex=False)
         assert ring.name is not None
-        args = _Args(ring.name, ring.layout.tick_capacity, ring.layout.event_capacity, builder)
+        args = _Args(
+            ring.name, ring.layout.tick_capacity, ring.layout.event_capacity, builder, cpus
+        )
         # not daemonic, so that a device may run a process of its own (the simulated stick's
         # sender); the loop still ends with this process: it watches its parent's pid
         self.proc = ctx.Process(target=_main, args=(args, child), name="trackexp-loop")

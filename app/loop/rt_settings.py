@@ -11,11 +11,12 @@ import ctypes.util
 import os
 import struct
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Protocol
 
-__all__ = ["RealtimeRequest", "RealtimeState", "apply_realtime"]
+__all__ = ["CpuPlan", "RealtimeRequest", "RealtimeState", "apply_realtime", "cpu_plan", "keep_off"]
 
 
 class RealtimeRequest(Protocol):
@@ -31,6 +32,8 @@ class RealtimeRequest(Protocol):
     def cpu_dma_latency(self) -> bool: ...
     @property
     def lock_memory(self) -> bool: ...
+    @property
+    def isolate_loop_cpu(self) -> bool: ...
 
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
@@ -49,11 +52,84 @@ class RealtimeState:
             self._dma = None
 
 
-def apply_realtime(cfg: RealtimeRequest) -> RealtimeState:
-    """Apply what ``cfg`` asks for to the calling process."""
+@dataclass(frozen=True)
+class CpuPlan:
+    """Where a real-time run's processes go: the loop on ``loop``, the rest on ``others``.
+
+    Why: on a machine with few CPUs the loop process spins to its deadlines, and every
+    wake-up of another process on its CPU (the display, the recorder, a CAN process) can
+    preempt it for hundreds of microseconds. With a CPU of its own it is preempted only
+    by the kernel and by programs that are not trackexp.
+    """
+
+    loop: frozenset[int]
+    others: frozenset[int]
+
+    def describe(self) -> str:
+        return f"loop on CPU {_cpus(self.loop)}, the rest of trackexp on {_cpus(self.others)}"
+
+
+def _cpus(cpus: frozenset[int]) -> str:
+    return ",".join(str(c) for c in sorted(cpus))
+
+
+def cpu_plan(cfg: RealtimeRequest) -> CpuPlan | None:
+    """The placement for this machine, or None (one CPU, or not asked for).
+
+    ``cpu_affinity``, when given, names the loop's CPUs; otherwise, with
+    ``isolate_loop_cpu``, the loop takes the last CPU this process may use.
+    """
+    try:
+        allowed = frozenset(os.sched_getaffinity(0))
+    except (OSError, AttributeError):
+        return None
+    if cfg.cpu_affinity:
+        loop = frozenset(cfg.cpu_affinity) & allowed
+        if not cfg.isolate_loop_cpu:
+            return None  # the loop's own affinity is applied by apply_realtime alone
+    elif cfg.isolate_loop_cpu and len(allowed) >= 2:
+        loop = frozenset({max(allowed)})
+    else:
+        return None
+    others = allowed - loop
+    if not loop or not others:
+        return None
+    return CpuPlan(loop, others)
+
+
+def keep_off(cpus: frozenset[int]) -> Callable[[], None]:
+    """Move every thread of this process to ``cpus``; returns what puts them back."""
+    saved: dict[int, set[int]] = {}
+    for task in Path("/proc/self/task").iterdir():
+        tid = int(task.name)
+        try:
+            saved[tid] = os.sched_getaffinity(tid)
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # a thread that ended meanwhile
+            continue
+
+    def restore() -> None:
+        for tid, mask in saved.items():
+            try:
+                os.sched_setaffinity(tid, mask)
+            except OSError:
+                pass
+        # threads started meanwhile (the recorder's) inherited ``cpus``; they end with the run
+
+    return restore
+
+
+def apply_realtime(cfg: RealtimeRequest, plan: CpuPlan | None = None) -> RealtimeState:
+    """Apply what ``cfg`` asks for to the calling process (``plan``: the loop's CPUs)."""
     st = RealtimeState()
     r = st.report
-    if cfg.cpu_affinity:
+    if plan is not None:
+        try:
+            os.sched_setaffinity(0, set(plan.loop))
+            r["cpu_affinity"] = f"applied: {plan.describe()}"
+        except (OSError, ValueError) as exc:
+            r["cpu_affinity"] = f"not applied: {exc}"
+    elif cfg.cpu_affinity:
         try:
             os.sched_setaffinity(0, set(cfg.cpu_affinity))
             r["cpu_affinity"] = f"applied {sorted(cfg.cpu_affinity)}"

@@ -11,8 +11,9 @@ shown, until the loop is back within reach of its deadlines.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -57,14 +58,27 @@ class Scheduler:
     def deadline(self, start_ns: int, k: int) -> int:
         return start_ns + (k * 1_000_000_000) // self.rate_hz
 
-    def ticks(self, n_ticks: int, start_ns: int) -> Iterator[Tick]:
-        """Yield ``n_ticks`` ticks, the first due at ``start_ns``; ``stop()`` ends early."""
+    def ticks(
+        self,
+        n_ticks: int,
+        start_ns: int,
+        prepare: Callable[[int, int], object] | None = None,
+    ) -> Iterator[Tick]:
+        """Yield ``n_ticks`` ticks, the first due at ``start_ns``; ``stop()`` ends early.
+
+        ``prepare(k, deadline_ns)`` is handed to the clock to run just before tick ``k``'s
+        deadline (see :meth:`~app.loop.clock.MonotonicClock.sleep_until`).
+        """
         limit = self.max_catchup * self.period_ns
+        sleep_until = self.clock.sleep_until
         for k in range(n_ticks):
             if self.stopped:
                 return
             deadline = start_ns + (k * 1_000_000_000) // self.rate_hz
-            wake = self.clock.sleep_until(deadline)
+            if prepare is None:
+                wake = sleep_until(deadline)
+            else:
+                wake = sleep_until(deadline, partial(prepare, k, deadline))
             late = wake - deadline
             missed = late > limit
             if missed:

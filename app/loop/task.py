@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from app.dynamics.controlled_element import ControlledElement
+from app.dynamics.controlled_element import ControlledElement, StepCoefficients
 from app.dynamics.forcing import ForcingFunction
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
 from app.loop.scheduler import Tick
@@ -78,6 +78,7 @@ class TrackingTask:
         self.held: StickSample = NO_SAMPLE
         self.last_valid_u = 0.0
         self._c = ring.cols
+        self._prepared: tuple[int, float, float, StepCoefficients] | None = None
 
     def meas_time(self, mono_ns: int) -> float:
         """A monotonic time as measurement-clock seconds."""
@@ -102,11 +103,44 @@ class TrackingTask:
                 detail=fault.detail,
             )
 
+    def prepare(self, k: int, deadline_ns: int) -> None:
+        """The part of tick ``k`` that needs no input: done before its deadline.
+
+        The forcing function, the CE's parameters and its step coefficients depend on the
+        tick's time alone; in real time the clock runs this just before the deadline
+        (:meth:`~app.loop.clock.MonotonicClock.sleep_until`), so after the deadline the
+        tick only reads the input and advances. The row is not published until
+        :meth:`finish_tick`. The stick is not read here: the sample a tick uses is the
+        newest at its wake-up.
+        """
+        t = self.spec.t_of(k)
+        ft = self.forcing.value(t)
+        coeffs = self.ce.coefficients(t, self.dt)
+        i = self.ring.slot(k)
+        c = self._c
+        c[Col.T][i] = t
+        c[Col.FT][i] = ft
+        c[Col.KC][i] = coeffs.Kc
+        c[Col.WB][i] = coeffs.wb
+        c[Col.TICK][i] = k
+        c[Col.DEADLINE_NS][i] = deadline_ns
+        self._prepared = (k, t, ft, coeffs)
+        self.device.warm()
+        # edges and faults so far go into the event ring now rather than after the
+        # deadline: their times are their own receive times either way, and the tick
+        # takes whatever comes in between (this also warms that path for the tick)
+        self._events()
+
     def tick(self, tick: Tick, now_ns: int | None = None) -> None:
         """Do tick ``tick.index``: read input, compute, write the row (work time excluded)."""
         k = tick.index
+        prepared = self._prepared
+        if prepared is None or prepared[0] != k:  # no time before the deadline, or --fast
+            self.prepare(k, tick.deadline_ns)
+            prepared = self._prepared
+            assert prepared is not None
+        _, t, ft, coeffs = prepared
         spec = self.spec
-        t = spec.t_of(k)
         if tick.missed:
             # not served in real time: no fresh input, the last one is held
             sample = self.held
@@ -121,22 +155,14 @@ class TrackingTask:
             self.last_valid_u = u
         else:
             u = self.last_valid_u if spec.invalid_input == "hold" else 0.0
-        ft = self.forcing.value(t)
         y = self.ce.y
-        Kc, wb = self.ce.params(t)
 
         i = self.ring.slot(k)
         c = self._c
-        c[Col.T][i] = t
-        c[Col.FT][i] = ft
         c[Col.U][i] = u
         c[Col.Y][i] = y
         c[Col.E][i] = ft - y
-        c[Col.KC][i] = Kc
-        c[Col.WB][i] = wb
         c[Col.BUTTON][i] = self.button
-        c[Col.TICK][i] = k
-        c[Col.DEADLINE_NS][i] = tick.deadline_ns
         c[Col.WAKE_NS][i] = tick.wake_ns
         c[Col.MISSED][i] = tick.missed
         c[Col.SEQ][i] = sample.seq
@@ -144,7 +170,7 @@ class TrackingTask:
         c[Col.RECV_NS][i] = sample.recv_ns
         c[Col.AGE_S][i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
 
-        self.ce.step(u, t, self.dt)
+        self.ce.advance(coeffs, u)
         self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
 
     def finish_tick(self, k: int, work_ns: int) -> None:

@@ -240,7 +240,10 @@ ATTR_INFO: dict[str, tuple[str, str]] = {
     "text_color": ("", "text colour"),
     "screen_*": ("", "the screen the run was shown on: mode, driver, monitor, refresh_hz, vsync"),
     "frames_*": ("", "display frame statistics (count, dropped, refresh, age of shown samples)"),
-    "rt_*": ("", "real-time settings the loop process got (scheduler, priority, CPU affinity)"),
+    "rt_*": (
+        "",
+        "real-time settings the loop process got (scheduler, priority, CPU placement, spin)",
+    ),
     "lsl_stream": ("", "name of the LSL marker outlet (present with --lsl)"),
     "lsl_state_stream": ("", "name of the LSL state outlet (present with --lsl-state)"),
     "lsl_source_id": ("", "LSL source_id of the outlets"),

@@ -109,6 +109,8 @@ def loop_parts(
         float(lc.spin_margin_us),
         lab.realtime,
         lc.switch_interval_us * 1e-6,
+        float(lc.prepare_lead_us),
+        lc.spin_whole_period,
     )
 
 

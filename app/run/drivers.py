@@ -23,6 +23,7 @@ from app.errors import UserError
 from app.loop.clock import VirtualClock
 from app.loop.process import LoopProcess
 from app.loop.ring import H_STOP, StateRing, remove_orphan_rings
+from app.loop.rt_settings import cpu_plan, keep_off
 from app.loop.runner import TickRunner, gc_paused
 from app.loop.scheduler import Scheduler
 from app.record.folders import is_disk_full
@@ -229,6 +230,8 @@ class ProcessDriver:
         remove_orphan_rings()  # blocks of runs that were killed (kill -9, power cut)
         self.ring = StateRing.create(max(1024, int(lab.loop.rate_hz * ring_s)))
         self._builder = loop_builder(exp, lab, plan, stick)
+        self._cpus = cpu_plan(lab.realtime)
+        self._restore_cpus: Callable[[], None] | None = None
         self._lp: LoopProcess | None = None
         self._thread: RecorderThread | None = None
         self._writer: RecordWriter | None = None
@@ -239,13 +242,23 @@ class ProcessDriver:
         return self._lp.error if self._lp is not None else None
 
     def prepare(self) -> None:
-        self._lp = LoopProcess(self._builder, self.ring)
+        if self._cpus is not None and self._restore_cpus is None:
+            # this process (display, recorder) keeps off the loop's CPU for the run; the
+            # loop process inherits that and moves itself once its device has started
+            self._restore_cpus = keep_off(self._cpus.others)
+        self._lp = LoopProcess(self._builder, self.ring, self._cpus)
         try:
             self._lp.wait_ready()
         except (UserError, RuntimeError):
             self._lp.join()
+            self._restore()
             raise
         self.realtime_report = self._lp.realtime_report
+
+    def _restore(self) -> None:
+        if self._restore_cpus is not None:
+            self._restore_cpus()
+            self._restore_cpus = None
 
     def gc_paused(self) -> AbstractContextManager[None]:
         # this process renders and records: a full collection here would drop frames
@@ -286,6 +299,7 @@ class ProcessDriver:
         assert self._lp is not None and self._thread is not None
         self._lp.join()
         self._thread.stop()
+        self._restore()
         if self._thread.error is not None:
             raise self._thread.error
 
@@ -300,6 +314,7 @@ class ProcessDriver:
         self.stop()
         if self._thread is not None:
             self._thread.stop()
+        self._restore()
         self.ring.close(unlink=True)
 
     def close(self) -> None:
@@ -307,4 +322,5 @@ class ProcessDriver:
         if lp is not None and lp.proc.is_alive():
             self.stop()
             lp.join()
+        self._restore()
         self.ring.close(unlink=True)

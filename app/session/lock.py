@@ -13,6 +13,7 @@ import errno
 import fcntl
 import os
 import platform
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -24,6 +25,8 @@ from app.record.folders import is_disk_full, prepare_out_dir
 __all__ = ["SESSION_LOCK_NAME", "SessionBusy", "hold_session"]
 
 SESSION_LOCK_NAME = ".session.lock"
+#: how long a refusal waits for the holder to write who it is
+_HOLDER_WAIT_S = 2.0
 
 
 class SessionBusy(UserError):
@@ -48,10 +51,11 @@ def hold_session(folder: Path) -> Iterator[Path]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
-            holder = os.pread(fd, 256, 0).decode("utf-8", "replace").strip() or "another process"
-            os.close(fd)
             if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                os.close(fd)
                 raise
+            holder = _holder(fd)
+            os.close(fd)
             raise SessionBusy(
                 f"{folder}: a session is already running in this folder ({holder}); "
                 "wait for it to end, or stop it, before starting another"
@@ -74,6 +78,20 @@ def hold_session(folder: Path) -> Iterator[Path]:
         if _same_file(fd, path):
             path.unlink(missing_ok=True)
         os.close(fd)
+
+
+def _holder(fd: int) -> str:
+    """Who holds the lock, as its file says.
+
+    The holder writes its line just after it takes the lock, so a refusal in between reads
+    an empty file: wait for the line a little rather than name nobody.
+    """
+    deadline = time.monotonic() + _HOLDER_WAIT_S
+    while True:
+        text = os.pread(fd, 256, 0).decode("utf-8", "replace").strip()
+        if text or time.monotonic() > deadline:
+            return text or "another process"
+        time.sleep(0.01)
 
 
 def _same_file(fd: int, path: Path) -> bool:

@@ -35,7 +35,7 @@ from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import RecordError, UserError
 from app.record.hdf5 import RESERVE_SUFFIX, partial_name, read_record, recover_partial
 from app.record.layout import FINAL_SUFFIX, PARTIAL_SUFFIX
-from app.record.lock import locked_by
+from app.record.lock import RecordBusy, locked_by
 from app.run.execute import RunOptions, RunResult, StopWord, execute_run, record_path
 from app.run.plan import RunPlan, record_stem
 from app.session import manifest as mf
@@ -379,6 +379,9 @@ def reconcile(folder: Path, m: Manifest) -> list[str]:
         try:
             out = recover_partial(partial, "recovered by session resume (not in the manifest)")
             line = f"{out.name}: partial record not in the manifest, recovered (incomplete)"
+        except RecordBusy as exc:  # another live process writes it: nothing is wrong with it
+            who = f"pid {exc.pid}" if exc.pid else "another process"
+            line = f"{partial.name}: partial record not in the manifest, recording in progress by {who}; left as it is"
         except RecordError as exc:
             line = f"{partial.name}: partial record not in the manifest, not recoverable ({exc})"
         m.note(line)

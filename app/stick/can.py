@@ -17,7 +17,7 @@ class CanOptions(TypedDict):
     max_deflection_deg: float
     device_period_s: float
     stale_periods: float
-    receive: Literal["poll", "thread"]
+    receive: Literal["poll", "thread", "process"]
 
 
 def can_options(exp: ExperimentConfig, lab: LabConfig) -> CanOptions:

@@ -1,0 +1,291 @@
+"""The CAN receiver in a process of its own; the loop process only reads shared memory.
+
+Why (issue 15): a receive thread in the loop process takes the GIL from the tick whenever
+a frame arrives, and polling the bus inside the tick costs a system call and a decode per
+frame, on caches that the VM has cold by the time the tick runs. In a process of its own
+the :class:`~hardware.receiver.Receiver` stamps each frame when it arrives
+(``CLOCK_MONOTONIC`` is one clock for every process of the machine) and hands over:
+
+* the newest stick sample through a seqlock in a few words of shared memory: the reader
+  copies six numbers and retries in the rare case the writer was half-way through, so
+  it never waits for the receiver;
+* button edges and faults through a pipe, announced by a counter in the same block, so a
+  tick with nothing new costs one comparison and never a system call.
+
+The process ends when its owner stops it, or by itself when the owner dies.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+from hardware.device import NO_SAMPLE, ButtonEdge, DeviceError, Fault, StickSample
+
+__all__ = ["ProfileSpec", "ReceiverProcess"]
+
+# shared words: ints [version, recv_ns, seq, events], doubles [angle, valid, device_ts]
+_VERSION, _RECV_NS, _SEQ, _EVENTS = range(4)
+_ANGLE, _VALID, _DEVICE_TS = range(3)
+#: how long the receive process may take to come up (imports python-can and cantools)
+_START_S = 20.0
+#: one turn of the receive loop waits at most this long for a frame (then checks staleness)
+_TURN_S = 0.002
+
+
+@dataclass(frozen=True)
+class ProfileSpec:
+    """What :func:`~hardware.profiles.load_profile` needs: a loaded profile does not pickle."""
+
+    name: str
+    stick_sa: int
+    button_sa: int
+    max_deflection_deg: float
+
+    def load(self) -> Any:
+        from hardware.profiles import load_profile
+
+        return load_profile(
+            self.name,
+            stick_sa=self.stick_sa,
+            button_sa=self.button_sa,
+            max_deflection_deg=self.max_deflection_deg,
+        )
+
+
+@dataclass(frozen=True)
+class _BusSpec:
+    interface: str
+    channel: str
+    bitrate: int | None
+    filters: bool
+    options: dict[str, Any]
+
+
+def _child(
+    bus_spec: _BusSpec,
+    profile_spec: ProfileSpec,
+    config: Any,
+    ints: Any,
+    floats: Any,
+    events: Connection,
+    commands: Connection,
+    stop: Any,
+) -> None:
+    import signal
+
+    # Ctrl-C and a closed terminal reach the whole group; the owner decides when to stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    from hardware.bus import open_bus
+    from hardware.receiver import Receiver
+
+    parent = os.getppid()
+    try:
+        profile = profile_spec.load()
+        bus = open_bus(
+            bus_spec.interface,
+            bus_spec.channel,
+            bus_spec.bitrate,
+            filters=profile.filters if bus_spec.filters else None,
+            **bus_spec.options,
+        )
+    except Exception as exc:  # the owner raises it as the device's error
+        events.send(("error", str(exc) if isinstance(exc, DeviceError) else repr(exc)))
+        return
+    receiver = Receiver(bus, profile, config)
+    try:
+        events.send(("ready",))
+        seq = 0
+        turns = 0
+        while not stop.is_set():
+            receiver.serve(_TURN_S, stop.wait)
+            sample = receiver.sample
+            if sample.seq != seq:
+                seq = sample.seq
+                ints[_VERSION] += 1  # odd: being written
+                floats[_ANGLE] = sample.angle_deg
+                floats[_VALID] = 1.0 if sample.valid else 0.0
+                floats[_DEVICE_TS] = sample.device_ts
+                ints[_RECV_NS] = sample.recv_ns
+                ints[_SEQ] = sample.seq
+                ints[_VERSION] += 1  # even: complete
+            n = 0
+            for edge in receiver.drain_edges():
+                events.send(("edge", edge.pressed, edge.recv_ns, edge.device_ts))
+                n += 1
+            for fault in receiver.drain_faults():
+                events.send(("fault", fault.kind, fault.detail, fault.recv_ns))
+                n += 1
+            if commands.poll():
+                token = commands.recv()
+                receiver.drain_stale()  # re-reports what still holds, after the marker
+                events.send(("drained", token))
+                n += 1
+            if n:
+                ints[_EVENTS] += n  # after the sends: the owner never reads an empty pipe
+            turns += 1
+            if turns % 256 == 0 and os.getppid() != parent:
+                break  # the owner died without stopping us
+    finally:
+        bus.shutdown()
+
+
+class ReceiverProcess:
+    """Owner's side of the receive process (see the module text).
+
+    Parameters
+    ----------
+    interface, channel, bitrate
+        The bus, opened in the child (a bus that will not open raises
+        :class:`~hardware.device.DeviceError` from :meth:`start`, with python-can's words).
+    profile : ProfileSpec
+        Decodes the frames (loaded in the child).
+    config : ReceiverConfig
+        Staleness and back-off (the owner judges staleness from ``recv_ns`` too).
+    filters : bool
+        Install the profile's acceptance filters on the bus.
+    bus_options : dict
+        Further python-can options.
+    """
+
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        bitrate: int | None,
+        profile: ProfileSpec,
+        config: Any,
+        filters: bool = False,
+        bus_options: dict[str, Any] | None = None,
+    ) -> None:
+        ctx = mp.get_context("spawn")
+        self._ints = ctx.RawArray("q", 4)
+        self._floats = ctx.RawArray("d", 3)
+        self._events, child_events = ctx.Pipe(duplex=False)
+        child_commands, self._commands = ctx.Pipe(duplex=False)
+        self._stop = ctx.Event()
+        spec = _BusSpec(interface, channel, bitrate, filters, dict(bus_options or {}))
+        self._proc = ctx.Process(
+            target=_child,
+            args=(spec, profile, config, self._ints, self._floats, child_events,
+                  child_commands, self._stop),
+            name="trackexp-can-receiver",
+            daemon=True,
+        )  # fmt: skip
+        self._child_ends = (child_events, child_commands)
+        self.where = f"{interface}/{channel}"
+        self._seen = 0
+        self._edges: list[ButtonEdge] = []
+        self._faults: list[Fault] = []
+        self._sample: StickSample = NO_SAMPLE
+        self._died_reported = False
+        self._checks = 0
+
+    def start(self) -> None:
+        """Start the child and wait until its bus is open; raise what it could not do."""
+        self._proc.start()
+        for end in self._child_ends:
+            end.close()
+        deadline = time.monotonic() + _START_S
+        while not self._events.poll(0.05):
+            if not self._proc.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise DeviceError(
+                    f"CAN {self.where}: the receive process did not start "
+                    f"(exit code {self._proc.exitcode})"
+                )
+        msg = self._events.recv()
+        if msg[0] == "error":
+            self.stop()
+            raise DeviceError(msg[1])
+
+    def stop(self) -> None:
+        """Stop the child (safe twice)."""
+        self._stop.set()
+        if self._proc.pid is not None:
+            self._proc.join(2.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+
+    def sample(self) -> StickSample:
+        """The newest sample the child published (raw validity)."""
+        ints, floats = self._ints, self._floats
+        while True:
+            v = ints[_VERSION]
+            if v & 1:
+                continue  # the writer is half-way: it finishes within microseconds
+            seq = ints[_SEQ]
+            if seq == self._sample.seq:
+                return self._sample
+            angle, valid, ts = floats[_ANGLE], floats[_VALID], floats[_DEVICE_TS]
+            recv_ns = ints[_RECV_NS]
+            if ints[_VERSION] == v:
+                self._sample = StickSample(angle, valid != 0.0, ts, recv_ns, seq)
+                return self._sample
+
+    def warm(self) -> None:
+        """Read the shared block once (the next :meth:`sample` then runs on warm caches)."""
+        self.sample()
+        self._pull()  # edges and faults that came meanwhile wait in this process's lists
+
+    def _pull(self) -> None:
+        n = self._ints[_EVENTS] - self._seen
+        if n <= 0:  # nothing new (or drain_stale read ahead of the counter)
+            return
+        for _ in range(n):
+            self._take(self._events.recv())
+        self._seen += n
+
+    def _take(self, msg: tuple[Any, ...]) -> None:
+        if msg[0] == "edge":
+            self._edges.append(ButtonEdge(pressed=msg[1], recv_ns=msg[2], device_ts=msg[3]))
+        elif msg[0] == "fault":
+            self._faults.append(Fault(kind=msg[1], detail=msg[2], recv_ns=msg[3]))
+
+    def drain_edges(self) -> list[ButtonEdge]:
+        self._pull()
+        if not self._edges:
+            return []
+        edges, self._edges = self._edges, []
+        return edges
+
+    def drain_faults(self) -> list[Fault]:
+        self._pull()
+        self._checks += 1
+        if self._checks % 32 == 0 and not self._died_reported and not self._proc.is_alive():
+            self._died_reported = True
+            self._faults.append(
+                Fault(
+                    kind="receiver_died",
+                    detail=f"CAN {self.where}: the receive process ended (exit code "
+                    f"{self._proc.exitcode}); no stick frames from now on",
+                    recv_ns=time.monotonic_ns(),
+                )
+            )
+        if not self._faults:
+            return []
+        faults, self._faults = self._faults, []
+        return faults
+
+    def drain_stale(self, timeout_s: float = 5.0) -> None:
+        """Forget edges and faults from before now; the child re-reports what still holds."""
+        token = time.monotonic_ns()
+        self._commands.send(token)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if not self._events.poll(0.05):
+                if not self._proc.is_alive():
+                    break
+                continue
+            msg = self._events.recv()
+            self._seen += 1
+            if msg[0] == "drained" and msg[1] == token:
+                break
+        self._edges.clear()
+        self._faults.clear()

@@ -1,0 +1,280 @@
+"""The quieter loop (issue 15, section 5): the tick split around its deadline, the CAN receiver
+in a process of its own, the simulated stick in the sender's process, and the loop's own CPU.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from app.config import LabConfig, load_config
+from app.dynamics.controlled_element import ControlledElement
+from app.dynamics.forcing import ForcingFunction
+from app.loop.clock import MonotonicClock, VirtualClock
+from app.loop.ring import StateRing
+from app.loop.rt_settings import CpuPlan, cpu_plan, keep_off
+from app.loop.scheduler import Scheduler, Tick
+from app.loop.task import TaskSpec, TrackingTask
+from app.record.layout import TICK_DATASETS
+from hardware.can_device import CanInputDevice
+from hardware.device import DeviceError, InputDevice, StickSample
+from hardware.profiles import load_profile
+from tests.conftest import ROOT, wait_for
+from tests.test_simstick import MULTICAST_GROUP, _multicast_unavailable
+
+
+# ------------------------------------------------------------------ the tick, split in two
+@pytest.mark.parametrize("gain_on", ["input", "output"])
+def test_coefficients_then_advance_is_step_to_the_last_bit(gain_on: str) -> None:
+    a = ControlledElement((15.0, 0.0), (2.0, 6.0), 0.5, 5.0, gain_on)
+    b = ControlledElement((15.0, 0.0), (2.0, 6.0), 0.5, 5.0, gain_on)
+    rng = np.random.default_rng(3)
+    dt = 0.01
+    for k in range(1500):  # through the whole sigmoid
+        t = k * dt
+        u = float(rng.normal(0.0, 3.0))
+        ya = a.step(u, t, dt)
+        yb = b.advance(b.coefficients(t, dt), u)
+        assert ya == yb and (a.x1, a.x2, a.y) == (b.x1, b.x2, b.y)
+
+
+class _Replay(InputDevice):
+    """A stick whose samples depend on the wake time only, so two tasks see the same input."""
+
+    period_s = 0.01
+
+    def latest(self, now_ns: int) -> StickSample:
+        return StickSample(5.0 * math.sin(now_ns * 1e-9), True, 0.0, now_ns, now_ns // 10_000_000)
+
+    def drain_edges(self) -> list:
+        return []
+
+
+def _task() -> tuple[TrackingTask, StateRing]:
+    ring = StateRing.local(4096)
+    forcing = ForcingFunction(n=(3, 7), amp_deg=(1.0, 0.5), phase_rad=(0.1, 0.2))
+    ce = ControlledElement((15.0, 0.0), (2.0, 6.0), 0.5, 2.0)
+    return TrackingTask(TaskSpec(100, 1.0, 4.0), forcing, ce, _Replay(), ring), ring
+
+
+def test_a_prepared_tick_writes_the_same_row_as_an_unprepared_one() -> None:
+    plain, ring_a = _task()
+    prepared, ring_b = _task()
+    for k in range(plain.spec.n_ticks):
+        deadline = k * 10_000_000
+        tick = Tick(k, deadline, deadline + 1234, False)
+        plain.tick(tick)
+        plain.finish_tick(k, 7)
+        prepared.prepare(k, deadline)  # what the clock does before the deadline
+        prepared.tick(tick)
+        prepared.finish_tick(k, 7)
+    n = plain.spec.n_ticks
+    for name in TICK_DATASETS:
+        np.testing.assert_array_equal(ring_a.cols[name][:n], ring_b.cols[name][:n], err_msg=name)
+    assert ring_a.cols["timing/deadline_ns"][n - 1] == (n - 1) * 10_000_000
+
+
+def test_the_clock_prepares_before_the_deadline_and_never_when_late() -> None:
+    # spins all the way (no sleep that a virtual machine could overshoot past the lead)
+    clock = MonotonicClock(spin_margin_ns=50_000_000, prepare_lead_ns=1_000_000)
+    seen: list[int] = []
+    deadline = time.monotonic_ns() + 10_000_000
+    wake = clock.sleep_until(deadline, lambda: seen.append(time.monotonic_ns()))
+    assert len(seen) == 1 and deadline - 1_000_000 <= seen[0] < deadline <= wake
+    # already past the point where preparing could finish in time: the tick does it itself
+    late = time.monotonic_ns() - 1
+    clock.sleep_until(late, lambda: seen.append(0))
+    assert len(seen) == 1
+    # no real time to spend in --fast
+    VirtualClock().sleep_until(10**9, lambda: seen.append(0))
+    assert len(seen) == 1
+
+
+def test_the_scheduler_hands_each_tick_and_its_deadline_to_prepare() -> None:
+    class Recording(VirtualClock):
+        def sleep_until(self, deadline_ns: int, prepare=None) -> int:  # type: ignore[no-untyped-def]
+            assert prepare is not None
+            prepare()
+            return super().sleep_until(deadline_ns)
+
+    calls: list[tuple[int, int]] = []
+    sched = Scheduler(Recording(), 1000)
+    ticks = list(sched.ticks(4, 5_000, lambda k, d: calls.append((k, d))))
+    assert calls == [(0, 5_000), (1, 1_005_000), (2, 2_005_000), (3, 3_005_000)]
+    assert [t.deadline_ns for t in ticks] == [d for _k, d in calls]
+
+
+# ------------------------------------------------------------ the receiver's own process
+@pytest.fixture
+def udp() -> tuple[str, int]:
+    reason = _multicast_unavailable()
+    if reason:
+        print(f"skipped: {reason}")
+        pytest.skip(reason)
+    return MULTICAST_GROUP, random.randint(20_000, 60_000)
+
+
+def _send(bus: can.BusABC, frame) -> None:  # type: ignore[no-untyped-def]
+    bus.send(
+        can.Message(
+            arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended, data=frame.data
+        )
+    )
+
+
+@pytest.mark.slow
+def test_receive_process_hands_samples_edges_and_faults_over(udp: tuple[str, int]) -> None:
+    group, port = udp
+    profile = load_profile("lab")
+    dev = CanInputDevice(
+        "lab",
+        "udp_multicast",
+        group,
+        device_period_s=0.01,
+        stale_periods=5,
+        receive="process",
+        bus_options={"port": port},
+    )
+    tx = can.Bus(interface="udp_multicast", channel=group, port=port, receive_own_messages=False)
+    dev.start()
+    try:
+        threads = threading.active_count()
+        t0 = time.monotonic_ns()
+        _send(tx, profile.encode_stick(-3.5))
+        s = wait_for(lambda: (x := dev.latest(time.monotonic_ns())).seq and x, timeout_s=10.0)
+        assert s.valid and s.angle_deg == pytest.approx(-3.5, abs=0.05)
+        # stamped by the receive process on the one monotonic clock of the machine
+        assert t0 <= s.recv_ns <= time.monotonic_ns()
+        _send(tx, profile.encode_button(True))
+        _send(tx, profile.encode_button(False))
+        edges: list = []
+        wait_for(lambda: edges.extend(dev.drain_edges()) or len(edges) == 2, timeout_s=5.0)
+        assert [e.pressed for e in edges] == [True, False]
+        assert t0 <= edges[0].recv_ns <= edges[1].recv_ns
+        # silence: stale by age in this process, and a stale fault from the receiver
+        faults: list = []
+        wait_for(
+            lambda: faults.extend(dev.drain_faults()) or "stale" in [f.kind for f in faults],
+            timeout_s=5.0,
+        )
+        stale = dev.latest(time.monotonic_ns())
+        assert not stale.valid and stale.angle_deg == pytest.approx(-3.5, abs=0.05)
+        # before a run: what came before is forgotten, what still holds is said again
+        _send(tx, profile.encode_button(True))
+        time.sleep(0.2)
+        dev.drain_stale()
+        assert dev.drain_edges() == []
+        again: list = []
+        wait_for(lambda: again.extend(dev.drain_faults()) or again, timeout_s=5.0)
+        assert [f.kind for f in again] == ["stale"] and "at run start" in again[0].detail
+        assert threading.active_count() == threads  # nothing of it runs in this process
+    finally:
+        tx.shutdown()
+        dev.stop()
+
+
+def test_receive_process_names_a_bus_that_will_not_open() -> None:
+    dev = CanInputDevice("lab", "socketcan", "trackexp-no-such-can", receive="process")
+    with pytest.raises(DeviceError, match=r"cannot open CAN bus: interface 'socketcan', channel"):
+        dev.start()
+    dev.stop()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"interface": "virtual", "channel": "x"}, "crosses processes"),
+        ({"interface": "udp_multicast", "channel": MULTICAST_GROUP, "bus": object()}, "open bus"),
+    ],
+)
+def test_receive_process_refuses_what_it_cannot_do(kwargs: dict, words: str) -> None:
+    with pytest.raises(DeviceError, match=words):
+        CanInputDevice("lab", receive="process", **kwargs)
+
+
+@pytest.mark.slow
+def test_receive_process_ends_when_its_owner_is_killed(udp: tuple[str, int]) -> None:
+    group, port = udp
+    code = textwrap.dedent(
+        f"""
+        import multiprocessing as mp, sys, time
+        from hardware.can_device import CanInputDevice
+        if __name__ == "__main__":
+            dev = CanInputDevice("lab", "udp_multicast", {group!r}, receive="process",
+                                 bus_options={{"port": {port}}})
+            dev.start()
+            print(*[c.pid for c in mp.active_children()], flush=True)
+            time.sleep(60)
+        """
+    )
+    owner = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert owner.stdout is not None
+        (child,) = (int(p) for p in owner.stdout.readline().split())
+        os.kill(child, 0)  # alive while its owner is
+        owner.kill()
+        owner.wait(10)
+
+        def gone() -> bool:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                return True
+            return Path(f"/proc/{child}/status").read_text().find("State:\tZ") >= 0
+
+        wait_for(gone, timeout_s=10.0)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+
+
+# ------------------------------------------------------------------------ the loop's CPU
+def _lab(**values: object) -> LabConfig:
+    return load_config(LabConfig, None, {f"realtime.{k}": v for k, v in values.items()})
+
+
+def test_the_loop_takes_the_last_cpu_and_the_rest_keep_off_it() -> None:
+    allowed = os.sched_getaffinity(0)
+    plan = cpu_plan(_lab().realtime)
+    if len(allowed) < 2:
+        assert plan is None  # one CPU: nothing to share out
+        return
+    assert plan == CpuPlan(frozenset({max(allowed)}), frozenset(allowed - {max(allowed)}))
+    assert "loop on CPU" in plan.describe()
+    assert cpu_plan(_lab(isolate_loop_cpu=False).realtime) is None
+    first = min(allowed)
+    named = cpu_plan(_lab(cpu_affinity=[first]).realtime)
+    assert named == CpuPlan(frozenset({first}), frozenset(allowed - {first}))
+
+
+def test_keep_off_moves_every_thread_and_puts_them_back() -> None:
+    allowed = os.sched_getaffinity(0)
+    if len(allowed) < 2:
+        pytest.skip("one CPU")
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait)
+    helper.start()
+    try:
+        others = frozenset({min(allowed)})
+        restore = keep_off(others)
+        tid = helper.native_id
+        assert tid is not None
+        assert os.sched_getaffinity(0) == others and os.sched_getaffinity(tid) == others
+        restore()
+        assert os.sched_getaffinity(0) == allowed and os.sched_getaffinity(tid) == allowed
+    finally:
+        stop.set()
+        helper.join()
