@@ -324,29 +324,35 @@ class CanRoutedDevice(InputDevice):
         return self._sender
 
     def start(self) -> None:
-        """Start the receiving device, then the sender and ``inner`` (there or here)."""
+        """Start the receiving device, then the sender and ``inner`` (there or here).
+
+        With the sender in a process of its own, that process and the receiving device
+        come up side by side (each imports python-can and cantools: about a second).
+        """
         if self._sender is not None or self._proc is not None:
             return
-        self.device.start()
         if self.sender_kind == "process":
             dev = self.device
             if dev._profile_spec is None:
-                dev.stop()
                 raise DeviceError(
                     "sender 'process' loads its profile by name or file: "
                     "pass a profile name, not a loaded profile"
                 )
-            self._proc = _SenderProcess(
+            proc = _SenderProcess(
                 dev.interface, dev.channel, dev.bitrate, dev._bus_options,
                 dev._profile_spec, self.period_s, self.inner,
             )  # fmt: skip
+            proc.launch()
             try:
-                self._proc.start()
+                dev.start()
+                proc.wait_ready()
             except DeviceError:
-                self.device.stop()
-                self._proc = None
+                proc.stop()
+                dev.stop()
                 raise
+            self._proc = proc
             return
+        self.device.start()
         self.inner.start()
         try:
             self._tx_bus = open_bus(self.device.interface, self.device.channel, self.device.bitrate)
@@ -539,7 +545,8 @@ class _SenderProcess:
             daemon=True,
         )  # fmt: skip
 
-    def start(self) -> None:
+    def launch(self) -> None:
+        """Start the process; :meth:`wait_ready` waits for its bus."""
         try:
             self._proc.start()
         except (TypeError, AttributeError, pickle.PicklingError) as exc:
@@ -547,6 +554,8 @@ class _SenderProcess:
                 f"the simulated stick cannot be moved to a sender process ({exc}); "
                 "use sender 'thread'"
             ) from None
+
+    def wait_ready(self) -> None:
         deadline = time.monotonic() + _SENDER_START_S
         while not self._ready.wait(0.05):
             if not self._proc.is_alive() or time.monotonic() > deadline:

@@ -230,9 +230,27 @@ class ReceiverProcess:
                 return self._sample
 
     def warm(self) -> None:
-        """Read the shared block once (the next :meth:`sample` then runs on warm caches)."""
+        """Read the shared block once (the next :meth:`sample` then runs on warm caches).
+
+        Also where the child's life is checked (a system call: kept out of the tick).
+        """
         self.sample()
         self._pull()  # edges and faults that came meanwhile wait in this process's lists
+        self._checks += 1
+        if self._checks % 32 == 0:
+            self._check_alive()
+
+    def _check_alive(self) -> None:
+        if not self._died_reported and not self._proc.is_alive():
+            self._died_reported = True
+            self._faults.append(
+                Fault(
+                    kind="receiver_died",
+                    detail=f"CAN {self.where}: the receive process ended (exit code "
+                    f"{self._proc.exitcode}); no stick frames from now on",
+                    recv_ns=time.monotonic_ns(),
+                )
+            )
 
     def _pull(self) -> None:
         n = self._ints[_EVENTS] - self._seen
@@ -257,17 +275,6 @@ class ReceiverProcess:
 
     def drain_faults(self) -> list[Fault]:
         self._pull()
-        self._checks += 1
-        if self._checks % 32 == 0 and not self._died_reported and not self._proc.is_alive():
-            self._died_reported = True
-            self._faults.append(
-                Fault(
-                    kind="receiver_died",
-                    detail=f"CAN {self.where}: the receive process ended (exit code "
-                    f"{self._proc.exitcode}); no stick frames from now on",
-                    recv_ns=time.monotonic_ns(),
-                )
-            )
         if not self._faults:
             return []
         faults, self._faults = self._faults, []

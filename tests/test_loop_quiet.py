@@ -278,3 +278,29 @@ def test_keep_off_moves_every_thread_and_puts_them_back() -> None:
     finally:
         stop.set()
         helper.join()
+
+
+@pytest.mark.slow
+def test_a_receive_process_that_dies_is_a_fault(udp: tuple[str, int]) -> None:
+    import multiprocessing as mp
+
+    group, port = udp
+    dev = CanInputDevice(
+        "lab", "udp_multicast", group, receive="process", bus_options={"port": port}
+    )
+    dev.start()
+    try:
+        (child,) = mp.active_children()
+        os.kill(child.pid or 0, 9)
+        faults: list = []
+
+        def died() -> bool:
+            dev.warm()  # where the loop checks, before each deadline
+            faults.extend(dev.drain_faults())
+            return "receiver_died" in [f.kind for f in faults]
+
+        wait_for(died, timeout_s=10.0)
+        (fault,) = [f for f in faults if f.kind == "receiver_died"]
+        assert f"CAN udp_multicast/{group}" in fault.detail and "exit code -9" in fault.detail
+    finally:
+        dev.stop()

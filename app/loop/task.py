@@ -78,6 +78,14 @@ class TrackingTask:
         self.held: StickSample = NO_SAMPLE
         self.last_valid_u = 0.0
         self._c = ring.cols
+        c = ring.cols
+        # the columns a tick writes after its deadline, looked up once
+        self._after = tuple(
+            c[name]
+            for name in (Col.U, Col.Y, Col.E, Col.BUTTON, Col.WAKE_NS, Col.MISSED, Col.SEQ,
+                         Col.VALID, Col.RECV_NS, Col.AGE_S)
+        )  # fmt: skip
+        self._work = c[Col.WORK_NS]
         self._prepared: tuple[int, float, float, StepCoefficients] | None = None
 
     def meas_time(self, mono_ns: int) -> float:
@@ -158,22 +166,33 @@ class TrackingTask:
         y = self.ce.y
 
         i = self.ring.slot(k)
-        c = self._c
-        c[Col.U][i] = u
-        c[Col.Y][i] = y
-        c[Col.E][i] = ft - y
-        c[Col.BUTTON][i] = self.button
-        c[Col.WAKE_NS][i] = tick.wake_ns
-        c[Col.MISSED][i] = tick.missed
-        c[Col.SEQ][i] = sample.seq
-        c[Col.VALID][i] = sample.valid
-        c[Col.RECV_NS][i] = sample.recv_ns
-        c[Col.AGE_S][i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
+        (
+            col_u,
+            col_y,
+            col_e,
+            col_button,
+            col_wake,
+            col_missed,
+            col_seq,
+            col_valid,
+            col_recv,
+            col_age,
+        ) = self._after
+        col_u[i] = u
+        col_y[i] = y
+        col_e[i] = ft - y
+        col_button[i] = self.button
+        col_wake[i] = tick.wake_ns
+        col_missed[i] = tick.missed
+        col_seq[i] = sample.seq
+        col_valid[i] = sample.valid
+        col_recv[i] = sample.recv_ns
+        col_age[i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
 
         self.ce.advance(coeffs, u)
         self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
 
     def finish_tick(self, k: int, work_ns: int) -> None:
         """Store the tick's work time and publish the row."""
-        self._c[Col.WORK_NS][self.ring.slot(k)] = work_ns
+        self._work[self.ring.slot(k)] = work_ns
         self.ring.publish(k)
