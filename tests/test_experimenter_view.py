@@ -25,8 +25,10 @@ from app.display.screen import Screen
 from app.run.execute import RunOptions
 from app.session import manifest as mf
 from app.session.keys import EOF, UNKNOWN, TerminalKeys
+from app.session.opening import open_session
 from app.session.progress import SessionProgress
-from app.session.runner import Prompt, open_session, run_session, screen_decide
+from app.session.prompts import Prompt, screen_decide
+from app.session.runner import run_session
 from app.session.runtable import load_experiment
 from app.session.view import ExperimenterView, live_status, text_bar
 

@@ -237,7 +237,7 @@ def test_analyze_names_a_partial_that_is_still_recording(tmp_path: Path) -> None
 def test_resume_says_an_unlisted_partial_is_still_recording(tmp_path: Path) -> None:
     """A partial no attempt names, whose writer is alive: in progress, not "not recoverable"."""
     from app.session.manifest import Manifest
-    from app.session.runner import reconcile
+    from app.session.opening import reconcile
 
     final = tmp_path / "stray.h5"
     lock = reserve_record(tmp_path, "stray")

@@ -19,7 +19,8 @@ from app.record.hdf5 import read_record
 from app.run.build import loop_builder
 from app.run.execute import RunOptions, execute_run
 from app.run.plan import RunPlan, case_name, record_stem
-from app.session.runner import experiment_values, open_session, run_session
+from app.session.opening import experiment_values, open_session
+from app.session.runner import run_session
 from app.session.runtable import load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,15 +20,11 @@ from app.errors import UserError
 from app.record.hdf5 import read_record
 from app.run.execute import RunOptions
 from app.session import manifest as mf
+from app.session.opening import experiment_values, open_session
 from app.session.progress import ProgressInfo, format_duration, format_progress, remaining_s
-from app.session.runner import (
-    attempt_seed,
-    experiment_values,
-    open_session,
-    run_session,
-    run_stem,
-)
+from app.session.runner import run_session, run_stem
 from app.session.runtable import default_experiment_dir, load_experiment, plan_for
+from app.session.seeds import attempt_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -388,7 +384,7 @@ def test_ready_screen_keys_decide(tmp_path: Path) -> None:
     from app.display.presenter import Presenter
     from app.display.renderer import Renderer
     from app.display.screen import Screen
-    from app.session.runner import Prompt, screen_decide
+    from app.session.prompts import Prompt, screen_decide
 
     geom = DisplayGeometry(screen_w=320, screen_h=200, px_per_deg=10.0)
     entry = mf.RunEntry(1, 1, "pursuit", "P1", 0.0, 4, 5.0, 1)

@@ -104,7 +104,7 @@ def load_session_configs(args: argparse.Namespace) -> tuple[Any, Any, Any, list[
     from app.config.loader import parse_override
     from app.errors import ConfigError, UserError
     from app.session.manifest import manifest_path, read_manifest
-    from app.session.runner import experiment_values, session_folder
+    from app.session.opening import experiment_values, session_folder
     from app.session.runtable import DEFINITION_FILE, default_experiment_dir, load_experiment
 
     if args.participant < 1:
@@ -225,7 +225,7 @@ def store_info_and_notes(
 def run(args: argparse.Namespace) -> int:
     from app.errors import UserError
     from app.markers.options import check_lsl_args
-    from app.session.runner import open_session
+    from app.session.opening import open_session
 
     experiment, exp, lab, user_sets = load_session_configs(args)
     parse_info(args.info)  # a bad --info is refused before anything is created
@@ -242,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_runs is not None and args.max_runs < 1:
         raise UserError(f"--max-runs {args.max_runs}: expected >= 1")
     from app.session.lock import hold_session
-    from app.session.runner import session_folder
+    from app.session.opening import session_folder
 
     # one session per participant folder: a second one refuses, naming the holder
     with (

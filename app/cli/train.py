@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from app.errors import UserError
     from app.markers.options import check_lsl_args, session_start, sink_from_args
     from app.run.execute import RunOptions
-    from app.session.runner import open_session, run_training
+    from app.session.opening import open_session
+    from app.session.runner import run_training
     from app.session.training import StableCriterion
 
     experiment, exp, lab, user_sets = load_session_configs(args)
@@ -101,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     if (runs is not None and runs < 1) or args.max_runs < 1:
         raise UserError("--runs and --max-runs: expected >= 1")
     from app.session.lock import hold_session
-    from app.session.runner import session_folder
+    from app.session.opening import session_folder
 
     # one session per participant folder: a second one refuses, naming the holder
     with (

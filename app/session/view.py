@@ -1,7 +1,7 @@
 """The experimenter's view on the terminal (rich): what is next, how the run goes, progress.
 
 The participant's screen shows only a neutral "Ready" (and the last score) or "Rest"
-(:meth:`app.session.runner.Prompt.participant_text`); everything about the design -- the
+(:meth:`app.session.prompts.Prompt.participant_text`); everything about the design -- the
 next condition, run counts, keys, the last run's faults -- is shown here instead:
 
 * between runs a panel: the next run's condition, the keys, the last run's result and its
@@ -29,7 +29,7 @@ from rich.text import Text
 
 from app.session.keys import EOF, UNKNOWN, TerminalKeys
 from app.session.progress import SessionProgress, format_duration
-from app.session.runner import Decide, Prompt, screen_decide
+from app.session.prompts import Decide, Prompt, screen_decide
 
 __all__ = ["ExperimenterView", "ask_info", "live_status", "phase_of", "text_bar"]
 
@@ -253,7 +253,7 @@ class ExperimenterView:
     # -- deciding ---------------------------------------------------------------------
 
     def decide(self, auto: bool, wait_on_screen: bool) -> Decide:
-        """A :data:`~app.session.runner.Decide` that shows every prompt here first.
+        """A :data:`~app.session.prompts.Decide` that shows every prompt here first.
 
         Parameters
         ----------
