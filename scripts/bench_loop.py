@@ -9,10 +9,13 @@ Parts (all by default):
   speed of a full 65 s run.
 * ``designs``: the loop process's designs side by side (issue 15), each a whole
   real-time run with the off-screen display running and the simulated stick
-  travelling over CAN: the baseline (receive thread + sender thread in the loop
-  process), the receive polled inside the tick, the sender in a process of its
-  own, and both; at 100 Hz and at 1 kHz; rounds interleaved so that the shared
-  machine's load falls on every design alike. Prints the load average with each.
+  travelling over CAN: the baseline (the loop of the first round: receive thread
+  + sender thread in the loop process, nothing prepared, no CPU of its own), the
+  receive polled inside the tick, receiver and simulated stick in processes of
+  their own, the tick's input-free part prepared before the deadline, and the
+  loop on a CPU of its own; at 100 Hz and at 1 kHz; rounds interleaved so that
+  the shared machine's load falls on every design alike. Prints the load
+  average with each.
 * ``strategies``: the tick work on sleep-then-spin vs plain sleep, at 100 Hz
   and 1000 Hz, idle and with a CPU hog on every core, and under SCHED_FIFO when
   the process may use it.
