@@ -27,7 +27,7 @@ from hardware.bus import open_bus
 from hardware.codec import Profile
 from hardware.device import ButtonEdge, DeviceError, Fault, InputDevice, StickSample
 from hardware.profiles import load_profile
-from hardware.receive_process import ProfileSpec, ReceiverProcess
+from hardware.receive_process import ProfileSpec, ReceiverProcess, wait_started
 from hardware.receiver import Receiver, ReceiverConfig
 from hardware.sender import StickSender
 
@@ -556,14 +556,11 @@ class _SenderProcess:
             ) from None
 
     def wait_ready(self) -> None:
-        deadline = time.monotonic() + _SENDER_START_S
-        while not self._ready.wait(0.05):
-            if not self._proc.is_alive() or time.monotonic() > deadline:
-                self.stop()
-                raise DeviceError(
-                    f"the simulated stick's sender process did not start "
-                    f"(exit code {self._proc.exitcode})"
-                )
+        try:
+            wait_started(self._proc, self._ready.wait, _SENDER_START_S)
+        except DeviceError as exc:
+            self.stop()
+            raise DeviceError(f"the simulated stick's sender process {exc}") from None
 
     def stop(self) -> None:
         self._stop.set()

@@ -20,13 +20,14 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
 from hardware.device import NO_SAMPLE, ButtonEdge, DeviceError, Fault, StickSample
 
-__all__ = ["ProfileSpec", "ReceiverProcess"]
+__all__ = ["ProfileSpec", "ReceiverProcess", "wait_started"]
 
 # shared words: ints [version, recv_ns, seq, events], doubles [angle, valid, device_ts]
 _VERSION, _RECV_NS, _SEQ, _EVENTS = range(4)
@@ -135,6 +136,20 @@ def _child(
         bus.shutdown()
 
 
+def wait_started(proc: Any, ready: Callable[[float], object], timeout_s: float) -> None:
+    """Wait until ``ready(0.05)`` says a spawned child is up; raise if it died or took too long.
+
+    Raises
+    ------
+    DeviceError
+        "did not start (exit code N)"; the caller says which process.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not ready(0.05):
+        if not proc.is_alive() or time.monotonic() > deadline:
+            raise DeviceError(f"did not start (exit code {proc.exitcode})")
+
+
 class ReceiverProcess:
     """Owner's side of the receive process (see the module text).
 
@@ -191,14 +206,11 @@ class ReceiverProcess:
         self._proc.start()
         for end in self._child_ends:
             end.close()
-        deadline = time.monotonic() + _START_S
-        while not self._events.poll(0.05):
-            if not self._proc.is_alive() or time.monotonic() > deadline:
-                self.stop()
-                raise DeviceError(
-                    f"CAN {self.where}: the receive process did not start "
-                    f"(exit code {self._proc.exitcode})"
-                )
+        try:
+            wait_started(self._proc, self._events.poll, _START_S)
+        except DeviceError as exc:
+            self.stop()
+            raise DeviceError(f"CAN {self.where}: the receive process {exc}") from None
         msg = self._events.recv()
         if msg[0] == "error":
             self.stop()

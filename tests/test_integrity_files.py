@@ -82,7 +82,7 @@ def _bad(good: Path, folder: Path, edit: Callable[[h5py.File], None]) -> Path:
 def test_bad_record_is_one_line_and_exit_2(good: Path, tmp_path: Path, name: str) -> None:
     edit, message = BAD[name]
     bad = _bad(good, tmp_path, edit)
-    with pytest.raises(RecordError, match="") as info:
+    with pytest.raises(RecordError) as info:
         read_record(bad)
     assert str(info.value).startswith(f"{bad}: ") and message in str(info.value)
     for args in (
