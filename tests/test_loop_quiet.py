@@ -304,3 +304,21 @@ def test_a_receive_process_that_dies_is_a_fault(udp: tuple[str, int]) -> None:
         assert f"CAN udp_multicast/{group}" in fault.detail and "exit code -9" in fault.detail
     finally:
         dev.stop()
+
+
+def test_the_lab_stick_on_a_virtual_bus_is_received_in_this_process() -> None:
+    """python-can's virtual bus lives in one process: a receive process would hear nothing."""
+    from app.config import ExperimentConfig
+    from app.stick.can import can_device
+
+    exp = load_config(ExperimentConfig)
+    kw = {"G": 0.0, "realization": 1, "display": "compensatory", "rate_hz": 100, "seed": 1}
+    virtual = can_device(exp, load_config(LabConfig), **kw)
+    assert isinstance(virtual, CanInputDevice) and virtual.receive == "thread"
+    udp = load_config(
+        LabConfig,
+        None,
+        {"stick.can.interface": "udp_multicast", "stick.can.channel": MULTICAST_GROUP},
+    )
+    crossing = can_device(exp, udp, **kw)
+    assert isinstance(crossing, CanInputDevice) and crossing.receive == "process"

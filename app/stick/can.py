@@ -53,6 +53,9 @@ def can_device(
     if fast:
         raise UserError("--stick can reads real hardware in real time; drop --fast")
     c = lab.stick.can
-    return CanInputDevice(
-        interface=c.interface, channel=c.channel, bitrate=c.bitrate, **can_options(exp, lab)
-    )
+    opts = can_options(exp, lab)
+    if c.interface == "virtual" and opts["receive"] == "process":
+        # python-can's virtual bus exists only inside the process that opens it: whoever
+        # sends on it (a test, a script in this process) is here, so the receiver is too
+        opts["receive"] = "thread"
+    return CanInputDevice(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **opts)
