@@ -14,7 +14,6 @@ import pickle
 import random
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any, Literal, cast
 from uuid import uuid4
 
@@ -123,7 +122,6 @@ class CanInputDevice(InputDevice):
             )
         self.receive = receive
         self.config = ReceiverConfig(period_s=device_period_s, stale_periods=stale_periods)
-        self._stale_after_ns = self.config.stale_after_ns
         self._bus = bus
         self._owns_bus = bus is None
         self._bus_filters = (
@@ -213,16 +211,15 @@ class CanInputDevice(InputDevice):
         """Newest sample; ``valid=False`` (angle untouched) when stale."""
         proc = self._process
         if proc is not None:
-            s = proc.sample()
-            if s.valid and (s.seq == 0 or now_ns - s.recv_ns > self._stale_after_ns):
-                return StickSample(s.angle_deg, False, s.device_ts, s.recv_ns, s.seq)
-            return s
-        receiver = self.receiver
-        if self.receive == "poll":
-            receiver.poll(now_ns)
-        sample = receiver.sample
-        if sample.valid and receiver.is_stale(sample, now_ns):
-            return replace(sample, valid=False)
+            sample = proc.sample()
+        else:
+            receiver = self.receiver
+            if self.receive == "poll":
+                receiver.poll(now_ns)
+            sample = receiver.sample
+        if sample.valid and self.config.is_stale(sample, now_ns):
+            s = sample
+            return StickSample(s.angle_deg, False, s.device_ts, s.recv_ns, s.seq)
         return sample
 
     def warm(self) -> None:
@@ -313,7 +310,6 @@ class CanRoutedDevice(InputDevice):
             **device_options,
         )
         self.profile = self.device.profile
-        self._profile_arg = profile
         self._tx_bus: can.BusABC | None = None
         self._sender: StickSender | None = None
         self._proc: _SenderProcess | None = None
@@ -392,15 +388,8 @@ class CanRoutedDevice(InputDevice):
             proc.rows.push(t, ft_deg, y_deg, now_ns)
             return
         self.inner.observe(t, ft_deg, y_deg, now_ns)
-        sender = self._sender
-        if sender is None:
-            return
-        sample = self.inner.latest(now_ns)
-        angle = sample.angle_deg
-        valid = sample.valid or sample.seq == 0  # no sample yet: a stick at rest
-        for edge in self.inner.drain_edges():  # each edge queued: press+release both go
-            sender.set(angle, edge.pressed, valid)
-        sender.set(angle, sender.pressed, valid)
+        if self._sender is not None:
+            _hand_over(self.inner, self._sender, now_ns)
 
     def latest(self, now_ns: int) -> StickSample:
         return self.device.latest(now_ns)
@@ -459,14 +448,12 @@ class _Follower:
         self.inner = inner
         self.rows = rows
         self.seen = 0
-        self.lost = 0
         self.now_ns = 0
 
     def __call__(self, sender: StickSender) -> None:
         rows, inner = self.rows, self.inner
         count = rows.count[0]
         if count - self.seen > rows.n:  # fell a whole ring behind: the oldest rows are gone
-            self.lost += count - rows.n - self.seen
             self.seen = count - rows.n
         values, ns, n = rows.values, rows.ns, rows.n
         for k in range(self.seen, count):
@@ -475,12 +462,17 @@ class _Follower:
             self.now_ns = ns[i]
             inner.observe(values[j], values[j + 1], values[j + 2], self.now_ns)
         self.seen = count
-        sample = inner.latest(self.now_ns)
-        angle = sample.angle_deg
-        valid = sample.valid or sample.seq == 0  # no sample yet: a stick at rest
-        for edge in inner.drain_edges():
-            sender.set(angle, edge.pressed, valid)
-        sender.set(angle, sender.pressed, valid)
+        _hand_over(inner, sender, self.now_ns)
+
+
+def _hand_over(inner: InputDevice, sender: StickSender, now_ns: int) -> None:
+    """Give the sender ``inner``'s newest angle and every button change since the last call."""
+    sample = inner.latest(now_ns)
+    angle = sample.angle_deg
+    valid = sample.valid or sample.seq == 0  # no sample yet: a stick at rest
+    for edge in inner.drain_edges():  # each edge queued: press+release both go
+        sender.set(angle, edge.pressed, valid)
+    sender.set(angle, sender.pressed, valid)
 
 
 def _sender_main(

@@ -116,11 +116,8 @@ def _child(
                 ints[_SEQ] = sample.seq
                 ints[_VERSION] += 1  # even: complete
             n = 0
-            for edge in receiver.drain_edges():
-                events.send(("edge", edge.pressed, edge.recv_ns, edge.device_ts))
-                n += 1
-            for fault in receiver.drain_faults():
-                events.send(("fault", fault.kind, fault.detail, fault.recv_ns))
+            for event in (*receiver.drain_edges(), *receiver.drain_faults()):
+                events.send(event)  # ButtonEdge and Fault pickle as they are
                 n += 1
             if commands.poll():
                 token = commands.recv()
@@ -272,11 +269,11 @@ class ReceiverProcess:
             self._take(self._events.recv())
         self._seen += n
 
-    def _take(self, msg: tuple[Any, ...]) -> None:
-        if msg[0] == "edge":
-            self._edges.append(ButtonEdge(pressed=msg[1], recv_ns=msg[2], device_ts=msg[3]))
-        elif msg[0] == "fault":
-            self._faults.append(Fault(kind=msg[1], detail=msg[2], recv_ns=msg[3]))
+    def _take(self, msg: object) -> None:
+        if isinstance(msg, ButtonEdge):
+            self._edges.append(msg)
+        elif isinstance(msg, Fault):
+            self._faults.append(msg)
 
     def drain_edges(self) -> list[ButtonEdge]:
         self._pull()
@@ -304,7 +301,7 @@ class ReceiverProcess:
                 continue
             msg = self._events.recv()
             self._seen += 1
-            if msg[0] == "drained" and msg[1] == token:
+            if msg == ("drained", token):
                 break
         self._edges.clear()
         self._faults.clear()

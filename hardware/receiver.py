@@ -81,6 +81,10 @@ class ReceiverConfig:
     def stale_after_ns(self) -> int:
         return round(self.stale_periods * self.period_s * 1e9)
 
+    def is_stale(self, sample: StickSample, now_ns: int) -> bool:
+        """Whether ``sample`` is too old at ``now_ns`` (or there is none)."""
+        return sample.seq == 0 or now_ns - sample.recv_ns > self.stale_after_ns
+
 
 class Receiver:
     """Receive thread for one bus and one profile.
@@ -259,7 +263,7 @@ class Receiver:
 
     def is_stale(self, sample: StickSample, now_ns: int) -> bool:
         """Whether ``sample`` is too old at ``now_ns`` (or there is none)."""
-        return sample.seq == 0 or now_ns - sample.recv_ns > self.config.stale_after_ns
+        return self.config.is_stale(sample, now_ns)
 
     # -- the receive thread -----------------------------------------------------------------
     def _fault(self, kind: str, detail: str, now_ns: int) -> None:

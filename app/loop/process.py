@@ -25,7 +25,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, Literal
 
 from app.errors import UserError
 from app.loop.clock import MonotonicClock
@@ -69,8 +69,8 @@ class LoopParts:
     switch_interval_s: float = 0.0002
     #: the tick's input-free part runs this long before the deadline (0: after the wake-up)
     prepare_lead_us: float = 0.0
-    #: "auto", "always", "never": spin through the whole period rather than sleep first
-    spin_whole_period: str = "never"
+    #: spin through the whole period rather than sleep first ("auto": with a CPU of its own)
+    spin_whole_period: Literal["auto", "always", "never"] = "never"
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def _main(args: _Args, conn: Connection) -> None:
         # after the device's processes and threads exist: they keep the CPUs inherited
         rt = apply_realtime(parts.realtime, args.cpus)
         margin = round(parts.spin_margin_us * 1000)
-        own_cpu = rt.report.get("cpu_affinity", "").startswith("applied: loop on CPU")
+        own_cpu = rt.own_cpu
         if fifo_active():
             margin = min(margin, _FIFO_SPIN_NS)
             rt.report["spin"] = f"{margin / 1000:.0f} us before each deadline (SCHED_FIFO)"

@@ -44,6 +44,8 @@ class RealtimeState:
     """What was applied; keeps ``/dev/cpu_dma_latency`` open (closing it releases the request)."""
 
     report: dict[str, str] = field(default_factory=dict)
+    #: the loop runs on CPUs of its own (a :class:`CpuPlan` was applied)
+    own_cpu: bool = False
     _dma: IO[bytes] | None = None
 
     def release(self) -> None:
@@ -126,6 +128,7 @@ def apply_realtime(cfg: RealtimeRequest, plan: CpuPlan | None = None) -> Realtim
     if plan is not None:
         try:
             os.sched_setaffinity(0, set(plan.loop))
+            st.own_cpu = True
             r["cpu_affinity"] = f"applied: {plan.describe()}"
         except (OSError, ValueError) as exc:
             r["cpu_affinity"] = f"not applied: {exc}"

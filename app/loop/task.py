@@ -77,9 +77,11 @@ class TrackingTask:
         self.button = 0
         self.held: StickSample = NO_SAMPLE
         self.last_valid_u = 0.0
-        self._c = ring.cols
         c = ring.cols
-        # the columns a tick writes after its deadline, looked up once
+        # the columns a tick writes before and after its deadline, looked up once
+        self._before = tuple(
+            c[name] for name in (Col.T, Col.FT, Col.KC, Col.WB, Col.TICK, Col.DEADLINE_NS)
+        )
         self._after = tuple(
             c[name]
             for name in (Col.U, Col.Y, Col.E, Col.BUTTON, Col.WAKE_NS, Col.MISSED, Col.SEQ,
@@ -125,13 +127,13 @@ class TrackingTask:
         ft = self.forcing.value(t)
         coeffs = self.ce.coefficients(t, self.dt)
         i = self.ring.slot(k)
-        c = self._c
-        c[Col.T][i] = t
-        c[Col.FT][i] = ft
-        c[Col.KC][i] = coeffs.Kc
-        c[Col.WB][i] = coeffs.wb
-        c[Col.TICK][i] = k
-        c[Col.DEADLINE_NS][i] = deadline_ns
+        col_t, col_ft, col_kc, col_wb, col_tick, col_deadline = self._before
+        col_t[i] = t
+        col_ft[i] = ft
+        col_kc[i] = coeffs.Kc
+        col_wb[i] = coeffs.wb
+        col_tick[i] = k
+        col_deadline[i] = deadline_ns
         self._prepared = (k, t, ft, coeffs)
         self.device.warm()
         # edges and faults so far go into the event ring now rather than after the
