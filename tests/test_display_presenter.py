@@ -147,6 +147,23 @@ def test_run_frames_paced_records_every_flip(screen, clock):
     assert (xs[0], xs[-1] + 1) == (target.x, target.right)
 
 
+def test_run_frames_calls_after_flip_once_per_flip_after_it(screen, clock):
+    p = make(screen, clock)
+    seq = iter(states(6))
+    flips_seen: list[int] = []
+    calls: list[int] = []
+
+    def source():
+        return next(seq, None)
+
+    def after_flip() -> None:
+        calls.append(clock.now)  # the injected clock, right after the flip was logged
+
+    log = p.run_frames(source, done=lambda: len(calls) == 6, after_flip=after_flip)
+    flips_seen = log.flip_ns.tolist()
+    assert len(log) == 6 and calls == flips_seen
+
+
 def test_run_frames_holds_state_when_source_has_nothing_new(screen, clock):
     p = make(screen, clock, "compensatory")
     nan = float("nan")

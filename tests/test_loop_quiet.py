@@ -629,6 +629,17 @@ def test_the_main_threads_get_the_nice_they_may_and_it_is_put_back() -> None:
         assert off == {"main_nice": "off"}
 
 
+def test_the_display_thread_asks_for_a_short_slice_and_gives_it_back() -> None:
+    from app.loop.rt_settings import main_priority
+
+    with main_priority(0, slice_us=100) as report:
+        pass
+    # 'asked' on a kernel with sched_setattr; what was refused is said, never raised
+    assert report["main_slice"].startswith(("asked for 100 us", "not applied"))
+    with main_priority(0) as off:
+        assert "main_slice" not in off
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("fifo", ["false", "auto"])
 def test_a_real_time_run_records_the_scheduling_it_got_and_says_it_plainly(

@@ -243,6 +243,7 @@ class Presenter:
         paced: bool | None = None,
         clock_ns: Callable[[], int] | None = None,
         refresh_hz: float | None = None,
+        after_flip: Callable[[], None] | None = None,
     ) -> FrameLog:
         """Render the loop's newest state at the refresh rate until ``done()`` or Esc.
 
@@ -263,6 +264,9 @@ class Presenter:
             agree.
         refresh_hz : float, optional
             The frame rate the log states (default the screen's refresh rate).
+        after_flip : callable, optional
+            Called right after each flip, when the display has most of a refresh period
+            free (the recorder drains then, see ``RecorderThread``).
 
         Returns
         -------
@@ -304,6 +308,8 @@ class Presenter:
             flips.append(flipped if clock_ns is None else clock_ns())
             if len(flips) > 1 and flips[-1] - flips[-2] > late_ns:
                 self.live_dropped += 1
+            if after_flip is not None:
+                after_flip()
             ticks.append(int(tick))
             recvs.append(int(recv))
             if pace:

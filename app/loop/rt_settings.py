@@ -379,7 +379,7 @@ def apply_realtime(cfg: RealtimeRequest, plan: CpuPlan | None = None) -> Realtim
 
 
 @contextmanager
-def main_priority(nice: int) -> Iterator[dict[str, str]]:
+def main_priority(nice: int, slice_us: int = 0) -> Iterator[dict[str, str]]:
     """The main process's threads (display, recorder) at ``nice`` for the run, if allowed.
 
     Nice is per thread on Linux and a new thread inherits its creator's, so the recorder
@@ -387,6 +387,11 @@ def main_priority(nice: int) -> Iterator[dict[str, str]]:
     recorder block on the GPU and the disk, and a FIFO thread that spins (a display
     driver waiting for vsync) would starve the rest of the machine. Yields the report
     (``main_nice``); everything is put back afterwards.
+
+    With ``slice_us`` the calling (display) thread also asks the fair scheduler for that
+    slice (:func:`request_slice`, ``main_slice``). Why: under autogroup a nice value counts
+    only against the main process's own session, not against other programs; a short slice
+    lets the display preempt a CPU hog when its frame deadline wakes it, whoever runs it.
     """
     saved: dict[int, int] = {}
     report: dict[str, str] = {}
@@ -407,9 +412,13 @@ def main_priority(nice: int) -> Iterator[dict[str, str]]:
                 break
         else:
             report["main_nice"] = f"applied: display and recorder threads at nice {nice}"
+    if slice_us > 0:
+        report["main_slice"] = request_slice(slice_us)
     try:
         yield report
     finally:
+        if slice_us > 0 and report["main_slice"].startswith("asked"):
+            request_slice(0)  # 0: the scheduler's default slice again
         for tid, before in saved.items():
             try:
                 os.setpriority(os.PRIO_PROCESS, tid, before)

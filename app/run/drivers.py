@@ -13,6 +13,7 @@ run, score) over a :class:`RunDriver`:
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -46,6 +47,7 @@ class FrameOptions(TypedDict, total=False):
     paced: bool | None
     clock_ns: Callable[[], int] | None
     refresh_hz: float | None
+    after_flip: Callable[[], None] | None
 
 
 class RunDriver(Protocol):
@@ -246,6 +248,7 @@ class ProcessDriver:
         self._restore_cpus: Callable[[], None] | None = None
         self._lp: LoopProcess | None = None
         self._thread: RecorderThread | None = None
+        self._flipped = threading.Event()
         self._writer: RecordWriter | None = None
         self.realtime_report: dict[str, str] = {}
 
@@ -283,7 +286,7 @@ class ProcessDriver:
     def go(self, rec: Recorder, writer: RecordWriter) -> None:
         assert self._lp is not None
         self._writer = writer
-        self._thread = RecorderThread(rec, 0.1)
+        self._thread = RecorderThread(rec, 0.1, after_flip=self._flipped)
         self._thread.start()
         self._lp.go()
 
@@ -320,7 +323,7 @@ class ProcessDriver:
             raise self._thread.error
 
     def frame_options(self) -> FrameOptions:
-        return FrameOptions()
+        return FrameOptions(after_flip=self._flipped.set)
 
     @property
     def overruns(self) -> int:

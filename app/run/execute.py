@@ -377,7 +377,9 @@ def execute_run(
             driver = ProcessDriver(exp, lab, plan, opts.stick)
         # the display and recorder threads get what priority they may (rt_main_nice)
         prio: AbstractContextManager[dict[str, str]] = (
-            nullcontext({}) if opts.fast else main_priority(lab.realtime.main_nice)
+            nullcontext({})
+            if opts.fast
+            else main_priority(lab.realtime.main_nice, lab.realtime.slice_us)
         )
         try:
             # from the first child process to the last: a signal at any moment ends the

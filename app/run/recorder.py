@@ -240,11 +240,27 @@ class Recorder:
 
 
 class RecorderThread:
-    """Calls :meth:`Recorder.drain` every ``period_s`` until stopped (real-time mode)."""
+    """Calls :meth:`Recorder.drain` every ``period_s`` until stopped (real-time mode).
 
-    def __init__(self, recorder: Recorder, period_s: float = 0.1) -> None:
+    With ``after_flip`` (an event the display sets after each flip), each drain waits for
+    the next flip, up to ``flip_wait_s``, and starts right after it. Why: the drain runs in
+    the display's process and holds the GIL through its h5py calls; on a busy machine a
+    drain that overlapped a frame deadline delayed that flip by milliseconds (a dropped
+    frame), while right after a flip the display has most of a refresh period free.
+    Without flips (headless) the drain goes ahead after ``flip_wait_s``.
+    """
+
+    def __init__(
+        self,
+        recorder: Recorder,
+        period_s: float = 0.1,
+        after_flip: threading.Event | None = None,
+        flip_wait_s: float = 0.05,
+    ) -> None:
         self.recorder = recorder
         self.period_s = period_s
+        self.after_flip = after_flip
+        self.flip_wait_s = flip_wait_s
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="trackexp-recorder", daemon=True)
@@ -255,6 +271,9 @@ class RecorderThread:
     def _run(self) -> None:
         try:
             while not self._stop.wait(self.period_s):
+                if self.after_flip is not None:
+                    self.after_flip.clear()
+                    self.after_flip.wait(self.flip_wait_s)
                 self.recorder.drain()
         except BaseException as exc:  # handed to the main thread, which stops the run
             self.error = exc
