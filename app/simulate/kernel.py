@@ -187,61 +187,100 @@ def _compiled_loop(
     # Every expression below is the reference's, term for term and left to right; the
     # reference's unrolled n == 4 branch has the same order as this general one. The error
     # is written case-major (Et is (N, T)): the chunk's reductions want one row per case.
+    # Why blocks: F, W and Et are case-major, so one tick of 400 cases touches 1,200
+    # pages, and a tick at a time spent its time in TLB misses. A block of ticks is moved
+    # to and from tick-major buffers once, a contiguous run per case. Inside a block each
+    # step is a loop over the cases on contiguous arrays (SIMD lanes are cases: every
+    # case's arithmetic stays the same operations in the same order).
     T, N = F.shape
     n = pA.shape[1]
+    BK = 32
+    Fb = np.empty((BK, N))
+    Wb = np.empty((BK, N))
+    Eb = np.empty((BK, N))
     p = np.zeros((n, N))
-    pn = np.empty(n)
+    pn = np.empty((n, N))
     x1 = np.zeros(N)
     x2 = np.zeros(N)
     r1 = np.zeros(N)
     r2 = np.zeros(N)
+    ein = np.empty(N)
+    u = np.empty(N)
     ra11 = remA[0, 0]
     ra12 = remA[0, 1]
     ra21 = remA[1, 0]
     ra22 = remA[1, 1]
     rb1 = remB[0]
     rb2 = remB[1]
-    for k in range(T):
-        ygk = yg[k]
-        knk = Kn[k]
-        a11 = ceA[k, 0, 0]
-        a21 = ceA[k, 1, 0]
-        b1 = ceB[k, 0]
-        b2 = ceB[k, 1]
-        kd = 0
-        fr = 0.0
-        if has_delay:
-            d = delay[k]
-            kd = int(d)
-            fr = d - kd
+    for k0 in range(0, T, BK):
+        nb = min(BK, T - k0)
         for j in range(N):
-            e = F[k, j] - ygk * x2[j]
-            Et[j, k] = e
+            for kk in range(nb):
+                Fb[kk, j] = F[k0 + kk, j]
+                Wb[kk, j] = W[k0 + kk, j]
+        for kk in range(nb):
+            k = k0 + kk
+            ygk = yg[k]
+            knk = Kn[k]
+            a11 = ceA[k, 0, 0]
+            a21 = ceA[k, 1, 0]
+            b1 = ceB[k, 0]
+            b2 = ceB[k, 1]
+            for j in range(N):
+                Eb[kk, j] = Fb[kk, j] - ygk * x2[j]
             if has_delay:
+                d = delay[k]
+                kd = int(d)
+                fr = d - kd
                 i0 = k - kd
-                e0 = Et[j, i0] if i0 >= 0 else 0.0
-                e1 = Et[j, i0 - 1] if i0 - 1 >= 0 else 0.0
-                ein = e0 + fr * (e1 - e0)
+                for j in range(N):
+                    # the error kd and kd + 1 ticks ago: in this block's buffer, or written out
+                    if i0 >= k0:
+                        e0 = Eb[i0 - k0, j]
+                    elif i0 >= 0:
+                        e0 = Et[j, i0]
+                    else:
+                        e0 = 0.0
+                    if i0 - 1 >= k0:
+                        e1 = Eb[i0 - 1 - k0, j]
+                    elif i0 - 1 >= 0:
+                        e1 = Et[j, i0 - 1]
+                    else:
+                        e1 = 0.0
+                    ein[j] = e0 + fr * (e1 - e0)
             else:
-                ein = e
-            u = knk * r2[j]
+                for j in range(N):
+                    ein[j] = Eb[kk, j]
+            for j in range(N):
+                u[j] = knk * r2[j]
             for i in range(n):
-                u = u + pC[k, i] * p[i, j]
+                c = pC[k, i]
+                for j in range(N):
+                    u[j] = u[j] + c * p[i, j]
             for i in range(n):
-                acc = pB[k, i] * ein
+                b = pB[k, i]
+                for j in range(N):
+                    pn[i, j] = b * ein[j]
                 for m in range(n):
-                    acc = acc + pA[k, i, m] * p[m, j]
-                pn[i] = acc
+                    a = pA[k, i, m]
+                    for j in range(N):
+                        pn[i, j] = pn[i, j] + a * p[m, j]
             for i in range(n):
-                p[i, j] = pn[i]
-            x1o = x1[j]
-            x1[j] = a11 * x1o + b1 * u
-            x2[j] = x2[j] + a21 * x1o + b2 * u
-            w = W[k, j]
-            r1o = r1[j]
-            r2o = r2[j]
-            r1[j] = ra11 * r1o + ra12 * r2o + rb1 * w
-            r2[j] = ra21 * r1o + ra22 * r2o + rb2 * w
+                for j in range(N):
+                    p[i, j] = pn[i, j]
+            for j in range(N):
+                x1o = x1[j]
+                x1[j] = a11 * x1o + b1 * u[j]
+                x2[j] = x2[j] + a21 * x1o + b2 * u[j]
+            for j in range(N):
+                w = Wb[kk, j]
+                r1o = r1[j]
+                r2o = r2[j]
+                r1[j] = ra11 * r1o + ra12 * r2o + rb1 * w
+                r2[j] = ra21 * r1o + ra22 * r2o + rb2 * w
+        for j in range(N):
+            for kk in range(nb):
+                Et[j, k0 + kk] = Eb[kk, j]
 
 
 @cache
