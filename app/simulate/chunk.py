@@ -10,6 +10,7 @@ the category for every ``n``.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -102,6 +103,18 @@ def noise_for_cases(study: Study, seed: int, case_ids: np.ndarray) -> np.ndarray
     return _noise_rows(study, seed, case_ids).T
 
 
+@lru_cache(maxsize=64)
+def _forcing_values(study: Study, realization: int) -> np.ndarray:
+    """The forcing of one realization on the study's clock, read-only.
+
+    Why cached: a worker computes many chunks with the same few realizations (0.06 s a
+    chunk when evaluated each time).
+    """
+    v = study.forcing(realization).values(study.t)
+    v.flags.writeable = False
+    return v
+
+
 def _noise_rows(study: Study, seed: int, case_ids: np.ndarray) -> np.ndarray:
     """The noise of :func:`noise_for_cases` case-major, ``(N, T)``: each case one row."""
     T = study.n_steps
@@ -163,15 +176,16 @@ def run_chunk(
         raise ValueError("a chunk must hold cases of one frequency-domain case")
     fc = fcase(study, int(fc_ids[0]))
     coef = loop_coefficients(study, fc)
-    t = study.t
     reals = cases["realization"]
-    forcing_r = {r: study.forcing(int(r)).values(t) for r in np.unique(reals)}
+    forcing_r = {r: _forcing_values(study, int(r)) for r in np.unique(reals)}
     # Inputs built case-major (contiguous writes) and passed as (T, N) views.
     F = np.stack([forcing_r[r] for r in reals], axis=0).T
     P = cases["P_n"]
     kn = np.array([remnant_gains(study, fc.kp_mult, float(p)) for p in P])
     q = np.sqrt(P / (1.0 - P))
-    W = (_noise_rows(study, seed, ids) * (q / math.sqrt(study.dt))[:, None]).T
+    W = _noise_rows(study, seed, ids)
+    W *= (q / math.sqrt(study.dt))[:, None]  # in place: the same products, one array fewer
+    W = W.T
     # One contiguous row per case: every reduction then sums a row in the same order
     # whatever the number of cases in the chunk (numpy reduces strided columns differently).
     E = np.ascontiguousarray(simulate_batch(coef, F, W, method).T)
@@ -203,13 +217,12 @@ def run_chunk(
     need_z = {s for m in weighted for s in m.signals}
     for name, X in (("e", E), ("de", dE)):
         sigma = X[:, ks0:ks1].std(axis=1, ddof=1)
-        Z = np.abs(X) / sigma[:, None]
+        Z = np.abs(X)
+        Z /= sigma[:, None]
         if name in need_z:
             keep_z[name] = Z
         out[f"sigma_{name}"] = sigma
-        out[f"{name}_pre_max"] = _seg_max(Z, k0, kr)
-        out[f"{name}_roi_max"] = _seg_max(Z, kr, kend + 1) if has_roi else np.zeros(ids.size)
-        out[f"{name}_all_max"] = _seg_max(Z, k0, Z.shape[1])
+        _maxima(out, name, Z, (k0, kr, kend, has_roi))
         out[f"{name}_t_cross_seed"] = _first_cross_time(Z, SEED_THRESHOLDS[name], k0, dt)
         out[f"{name}_rms_roi"] = (
             np.sqrt(np.mean(X[:, kr : kend + 1] ** 2, axis=1))
@@ -220,7 +233,8 @@ def run_chunk(
     for name in study.signals[2:]:
         X = _extra_signal(name, E, F_rows, dt, study.e_lowpass_hz)
         sigma = X[:, ks0:ks1].std(axis=1, ddof=1)
-        Z = np.abs(X) / sigma[:, None]
+        Z = np.abs(X)
+        Z /= sigma[:, None]
         out[f"sigma_{name}"] = sigma
         _maxima(out, name, Z, segments)
         if name in need_z:
@@ -242,9 +256,12 @@ def _maxima(
 ) -> None:
     """``{key}_pre_max``, ``_roi_max``, ``_all_max`` of ``Z`` (the module docstring's)."""
     k0, kr, kend, has_roi = segments
-    out[f"{key}_pre_max"] = _seg_max(Z, k0, kr)
+    pre = _seg_max(Z, k0, kr)
+    out[f"{key}_pre_max"] = pre
     out[f"{key}_roi_max"] = _seg_max(Z, kr, kend + 1) if has_roi else np.zeros(Z.shape[0])
-    out[f"{key}_all_max"] = _seg_max(Z, k0, Z.shape[1])
+    # the whole scan is the part before the ROI and the rest: one pass over Z, not two
+    # (Z >= 0 or NaN, so an empty part's 0 changes no maximum, and NaN stays NaN)
+    out[f"{key}_all_max"] = np.maximum(pre, _seg_max(Z, max(k0, kr), Z.shape[1]))
 
 
 def _extra_signal(

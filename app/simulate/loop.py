@@ -138,6 +138,28 @@ def _pilot_discretisation(
     )
 
 
+@lru_cache(maxsize=16)
+def _ce_discretisation(study: Study, G_ce: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH ``(Ad, Bd)`` per tick of the CE and the output gain, read-only.
+
+    Why cached: a study has a few G_CE values and a worker computes many chunks of each;
+    the slow transitions have about 11,000 distinct ticks, 0.07 s a chunk.
+    """
+    t = study.t
+    Kc, wb = _ce_tick_params(study, G_ce, t)
+    pairs, inv = np.unique(np.stack([Kc, wb], axis=1), axis=0, return_inverse=True)
+    pairA, pairB = zoh_matrices_batch(pairs[:, 0], pairs[:, 1], study.dt, study.ce_gain_on)
+    idx = np.asarray(inv).reshape(-1)
+    out = (
+        pairA[idx],
+        pairB[idx],
+        Kc.copy() if study.ce_gain_on == "output" else np.ones_like(t),
+    )
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
 def _pilot_matrices(
     study: Study, kp_mult: float, G_pilot: float, dM: float, t: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -157,13 +179,7 @@ def loop_coefficients(study: Study, fc: FCase) -> LoopCoefficients:
         pilot_C = _pilot_matrices(study, fc.kp_mult, fc.G_pilot, fc.dM, t)[2][:, 0, :]
     else:
         pilot_C = np.stack([el.Kp, el.Ke], axis=1)
-    Kc, wb = _ce_tick_params(study, fc.G_ce, t)
-    pairs, inv = np.unique(np.stack([Kc, wb], axis=1), axis=0, return_inverse=True)
-    pairA, pairB = zoh_matrices_batch(pairs[:, 0], pairs[:, 1], study.dt, study.ce_gain_on)
-    idx = np.asarray(inv).reshape(-1)
-    ceA = pairA[idx]
-    ceB = pairB[idx]
-    y_gain = Kc.copy() if study.ce_gain_on == "output" else np.ones_like(t)
+    ceA, ceB, y_gain = _ce_discretisation(study, fc.G_ce)
     tn = study.tau_n
     rem_Ad, rem_Bd = zoh_discretise(
         np.array([[-1.0 / tn, 0.0], [1.0 / tn, -1.0 / tn]]), np.array([1.0 / tn, 0.0]), study.dt
