@@ -125,6 +125,7 @@ class RunPresenter(Protocol):
         paced: bool | None = None,
         clock_ns: Callable[[], int] | None = None,
         refresh_hz: float | None = None,
+        after_flip: Callable[[], None] | None = None,
     ) -> FrameLogLike: ...
     def show_score(self, rmse_deg: float, hold_s: float, auto: bool) -> str: ...
 
