@@ -402,3 +402,43 @@ def test_readings_prints_table5_for_every_reading_beside_the_seeds(tmp_path: Pat
     assert p.returncode == 0, stderr
     assert again == stdout
     assert len(chunks) == 5 and [f.stat().st_mtime_ns for f in chunks] == stamps
+
+
+def test_a_result_lost_with_the_last_worker_stops_and_does_not_hang() -> None:
+    """Two tasks finished; while the first result is written, the last worker dies with the
+    second result on it (what the lost-worker test does when chunks come fast): the
+    collector must stop with NoWorkerLeft, not wait for that result for ever."""
+    from dask.distributed import Client, wait
+
+    from app.simulate.runner import NoWorkerLeft, _collect
+
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [_scheduler(port)]
+    try:
+        w = _worker(addr)
+        procs.append(w)
+        _wait_workers(addr, 1)
+        with Client(addr, timeout="60s") as client:
+            futs = [client.submit(sum, [k, 1], pure=False) for k in range(2)]
+            wait(futs, timeout=120)
+            assert [f.status for f in futs] == ["finished", "finished"]
+            got: list[object] = []
+
+            def on_done(fut: object, value: object) -> None:
+                got.append(value)
+                if len(got) == 1:  # the first result is in; the worker dies with the other
+                    w.kill()
+                    w.wait()
+                    deadline = time.monotonic() + 60
+                    while client.nthreads() and time.monotonic() < deadline:
+                        time.sleep(0.1)
+                    assert not client.nthreads(), "the scheduler did not notice the dead worker"
+
+            t0 = time.monotonic()
+            with pytest.raises(NoWorkerLeft, match="no Dask worker left; 1 of 2 chunks done"):
+                _collect(client, futs, on_done, 2.0, lambda: (len(got), 2))
+            assert len(got) == 1 and got[0] in (1, 2)
+            assert time.monotonic() - t0 < 120  # bounded (the test's own timeout is 300 s)
+    finally:
+        _stop(procs)

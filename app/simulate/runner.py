@@ -332,10 +332,10 @@ def _tdomain_stage(
     done = len(chunks) - len(todo)
     bar = _Progress(opts.progress, len(chunks), done, "t-domain chunks")
 
-    def write(fut: Any) -> None:
+    def write(fut: Any, value: Any) -> None:
         nonlocal done
         path = chunk_dir / _chunk_name(futures[fut])
-        _write_table(_to_table(fut.result()), path)
+        _write_table(_to_table(value), path)
         done += 1
         if on_chunk is not None:
             on_chunk(path)
@@ -355,12 +355,12 @@ def _workers(client: Any) -> int:
 def _collect(
     client: Any,
     futures: list[Any],
-    on_done: Callable[[Any], None],
+    on_done: Callable[[Any, Any], None],
     worker_timeout: float,
     progress: Callable[[], tuple[int, int]],
     clock: Callable[[], float] = time.monotonic,
 ) -> None:
-    """Hand each finished future to ``on_done``; stop when no worker is left for long.
+    """Hand each finished future and its result to ``on_done``; stop when no worker is left.
 
     The scheduler itself re-runs the tasks of a worker that dies (on the others, or on one
     that joins later); this only watches that some worker exists. ``progress`` gives
@@ -386,12 +386,19 @@ def _collect(
                 finished = set()
             for fut in finished:
                 try:
-                    on_done(fut)
+                    value = fut.result(timeout=max(worker_timeout, 1.0))
+                except TimeoutError:
+                    # Why: a finished task's result lives on its worker. If that worker dies
+                    # before the result is fetched, the task runs again, and the fetch
+                    # would wait for it for ever when no worker is left.
+                    pending.add(fut)
+                    continue
                 except KilledWorker as exc:
                     raise UserError(
                         f"a study task killed every Dask worker that ran it ({exc}); "
                         "resume with the same command"
                     ) from None
+                on_done(fut, value)
             if not pending:
                 break
             if _workers(client) > 0:
@@ -423,8 +430,8 @@ def _fdomain_stage(
     bar = _Progress(opts.progress, len(groups), 0, "f-domain cases")
     rows: list[dict[str, float]] = []
 
-    def take(fut: Any) -> None:
-        rows.extend(fut.result())
+    def take(fut: Any, value: Any) -> None:
+        rows.extend(value)
         bar.advance()
 
     try:
