@@ -262,6 +262,23 @@ def test_ordered_map_keeps_order_and_raises_where_the_loop_would() -> None:
     assert seen == [x * x for x in range(37)]
 
 
+def test_ordered_map_spans_of_one_spread_a_few_items_over_the_workers() -> None:
+    """Two items, two workers, span 1: each worker takes one (with spans of 16 one worker
+    took both, and the figures were drawn one after the other)."""
+    import multiprocessing
+    import os
+
+    barrier = multiprocessing.get_context("fork").Barrier(2, timeout=30)
+
+    def meet(_item: int) -> int:
+        barrier.wait()  # passes only when the other item is being computed at the same time
+        return os.getpid()
+
+    pids = list(ordered_map(meet, [0, 1], jobs=2, span=1))
+    assert len(set(pids)) == 2
+    assert os.getpid() not in pids
+
+
 def _lag_reference(
     u: np.ndarray, y: np.ndarray, rate: float, window_s: float, max_lag_s: float
 ) -> np.ndarray:
@@ -301,6 +318,7 @@ def _lag_reference(
     return out
 
 
+@pytest.mark.parametrize("method", ["reference", "compiled"])
 @pytest.mark.parametrize(
     ("n", "rate", "window_s", "max_lag_s"),
     [
@@ -311,14 +329,14 @@ def _lag_reference(
     ],
 )
 def test_lag_estimate_bit_for_bit_as_before(
-    n: int, rate: float, window_s: float, max_lag_s: float
+    n: int, rate: float, window_s: float, max_lag_s: float, method: str
 ) -> None:
     rng = np.random.default_rng(n)
     u = np.convolve(rng.standard_normal(n), np.ones(5) / 5, mode="same")
     y = np.cumsum(np.roll(u, 12)) / rate  # y's rate lags u by 12 ticks
     u[n // 3 : n // 3 + 40] = 0.0  # a silent stretch: zero energy windows
     y[n // 2] = np.nan
-    got = lag_estimate(u, y, rate, window_s, max_lag_s)
+    got = lag_estimate(u, y, rate, window_s, max_lag_s, method=method)  # type: ignore[arg-type]
     np.testing.assert_array_equal(got, _lag_reference(u, y, rate, window_s, max_lag_s))
     if n == 6500:
         assert np.nanmedian(got) == pytest.approx(0.12)

@@ -22,9 +22,10 @@ steady-state mean. The built-in models are `BUILTIN_MODELS`; ``e_de`` reproduces
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from functools import cache
+from typing import Any, Literal
 
 import numpy as np
 
@@ -52,6 +53,7 @@ __all__ = [
     "evaluate_model",
     "lag_estimate",
     "lowpass",
+    "prepare_kernels",
     "resolve_models",
     "run_signals",
 ]
@@ -223,7 +225,12 @@ def lowpass(x: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
 
 
 def lag_estimate(
-    u: np.ndarray, y: np.ndarray, rate_hz: float, window_s: float, max_lag_s: float
+    u: np.ndarray,
+    y: np.ndarray,
+    rate_hz: float,
+    window_s: float,
+    max_lag_s: float,
+    method: Literal["auto", "compiled", "reference"] = "auto",
 ) -> np.ndarray:
     """Running estimate of the lag from u to the output's rate dy/dt, in seconds.
 
@@ -233,6 +240,11 @@ def lag_estimate(
     not y: for K/(s(s + w_b)) the rate is u through a first-order lag 1/(s + w_b), whose
     delay grows as w_b falls (DYN1 to DYN2), while y itself integrates u and correlates
     with it at every lag. Causal: only past samples enter. NaN until a full window exists.
+
+    `method` ``compiled`` runs the lag search in a numba loop (the optional ``fast``
+    dependency), ``reference`` in numpy, ``auto`` compiled when numba imports. Both do the
+    same IEEE operations in the same order (a running sum, its windowed difference, the
+    product, root and quotient per sample), so they return the same estimates bit for bit.
 
     Returns
     -------
@@ -257,11 +269,23 @@ def lag_estimate(
 
     ey = windows(dy * dy)  # windows ending at k = w-1 .. n-1
     eu = windows(uu * uu)
+    best, arg = _best_lags(uu, dy, eu, ey, w, lmax, method)
+    est = arg / rate_hz
+    est[~np.isfinite(best)] = np.nan
+    out[w - 1 :] = est
+    out[: w - 1 + lmax] = np.nan  # the first windows reach before the record
+    return out
+
+
+def _best_lags_reference(
+    uu: np.ndarray, dy: np.ndarray, eu: np.ndarray, ey: np.ndarray, w: int, lmax: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best correlation and its lag per window, one numpy pass per lag."""
+    n = uu.size
     m = n - w + 1
     best = np.full(m, -np.inf)
     arg = np.zeros(m)
-    # The same arithmetic as one windows() per lag, in buffers allocated once (why: the lag
-    # loop is the costliest part of the analysis; the estimates stay bit for bit the same)
+    # One windows() per lag, in buffers allocated once
     prod, csum = np.empty(n), np.empty(n)
     num, den, corr = np.empty(m), np.empty(m), np.empty(m)
     pos, better = np.empty(m, bool), np.empty(m, bool)
@@ -280,11 +304,90 @@ def lag_estimate(
         bt = np.greater(cr, tail, out=better[:j])
         np.copyto(tail, cr, where=bt)
         np.copyto(arg[lag:], lag, where=bt)
-    est = arg / rate_hz
-    est[~np.isfinite(best)] = np.nan
-    out[w - 1 :] = est
-    out[: w - 1 + lmax] = np.nan  # the first windows reach before the record
-    return out
+    return best, arg
+
+
+def _best_lags_loop(
+    uu: np.ndarray,
+    dy: np.ndarray,
+    eu: np.ndarray,
+    ey: np.ndarray,
+    w: int,
+    lmax: int,
+    best: np.ndarray,
+    arg: np.ndarray,
+    csum: np.ndarray,
+) -> None:
+    """`_best_lags_reference` as plain loops, for numba (the same operations, in order)."""
+    n = uu.size
+    m = n - w + 1
+    for lag in range(lmax + 1):
+        k, j = n - lag, m - lag
+        s = 0.0
+        for i in range(k):  # np.cumsum adds in sequence, as this does
+            s += uu[i] * dy[i + lag]
+            csum[i] = s
+        # Branch-free selects, so that LLVM vectorises the loop; dn > 0 fails for NaN too
+        b0 = best[lag]
+        nm = csum[w - 1]
+        dn = math.sqrt(eu[0] * ey[lag])
+        cr = nm / dn if dn > 0 else -math.inf
+        if cr > b0:
+            best[lag] = cr
+            arg[lag] = lag
+        for i in range(1, j):
+            nm = csum[w - 1 + i] - csum[i - 1]
+            dn = math.sqrt(eu[i] * ey[lag + i])
+            q = nm / dn
+            cr = q if dn > 0 else -math.inf
+            b = best[lag + i]
+            better = cr > b
+            best[lag + i] = cr if better else b
+            arg[lag + i] = lag if better else arg[lag + i]
+
+
+@cache
+def _compiled_best_lags() -> Callable[..., Any] | None:
+    """The numba-compiled lag loop, or None without numba (compiled once, cached on disk)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True, fastmath=False, error_model="numpy")(_best_lags_loop)
+
+
+def prepare_kernels(models: Sequence[DetectionModel]) -> None:
+    """Load the compiled lag search now when a model uses ``lag_uy`` (without numba: nothing).
+
+    Why: loading numba and its cached machine code takes about 1.5 s per process; done
+    before the analysis forks its workers, they inherit it instead of each paying it.
+    """
+    if any("lag_uy" in m.signals for m in models):
+        _compiled_best_lags()
+
+
+def _best_lags(
+    uu: np.ndarray,
+    dy: np.ndarray,
+    eu: np.ndarray,
+    ey: np.ndarray,
+    w: int,
+    lmax: int,
+    method: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best normalised cross-correlation per window and the lag [ticks] that gives it."""
+    if method not in ("auto", "compiled", "reference"):
+        raise ValueError(f"method must be auto, compiled or reference, got {method!r}")
+    loop = None if method == "reference" else _compiled_best_lags()
+    if loop is None:
+        if method == "compiled":
+            raise RuntimeError("method='compiled' needs numba (pip install numba)")
+        return _best_lags_reference(uu, dy, eu, ey, w, lmax)
+    m = uu.size - w + 1
+    best = np.full(m, -np.inf)
+    arg = np.zeros(m)
+    loop(uu, dy, eu, ey, w, lmax, best, arg, np.empty(uu.size))
+    return best, arg
 
 
 @dataclass(frozen=True)

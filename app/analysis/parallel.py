@@ -54,7 +54,9 @@ def default_jobs(n_items: int) -> int:
     return max(1, min(cpus, n_items // MIN_ITEMS_PER_JOB))
 
 
-def ordered_map(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = None) -> Iterator[R]:
+def ordered_map(
+    fn: Callable[[T], R], items: Sequence[T], jobs: int | None = None, span: int = _SPAN
+) -> Iterator[R]:
     """``fn(item)`` for every item, in order, computed by `jobs` forked processes.
 
     Parameters
@@ -66,6 +68,10 @@ def ordered_map(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     jobs : int, optional
         Worker processes; None: `default_jobs`; 1: all in this process, lazily (exactly
         the plain loop ``for item in items: fn(item)``).
+    span : int
+        Items a worker takes at a time: many small items go in spans, so that a message
+        carries several; a few long ones (figures) one by one, or one worker would take
+        them all.
 
     Returns
     -------
@@ -78,7 +84,8 @@ def ordered_map(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
         jobs = default_jobs(n)
     if jobs <= 1 or n < 2 or not _can_fork():
         return (fn(item) for item in items)
-    return _forked(fn, items, min(jobs, -(-n // _SPAN)))
+    span = max(1, span)
+    return _forked(fn, items, min(jobs, -(-n // span)), span)
 
 
 def _worker(
@@ -110,10 +117,10 @@ def _worker(
         conn.close()
 
 
-def _forked(fn: Callable[[T], R], items: Sequence[T], jobs: int) -> Iterator[R]:
+def _forked(fn: Callable[[T], R], items: Sequence[T], jobs: int, span: int) -> Iterator[R]:
     ctx = multiprocessing.get_context("fork")
     n = len(items)
-    spans = [(lo, min(n, lo + _SPAN)) for lo in range(0, n, _SPAN)]
+    spans = [(lo, min(n, lo + span)) for lo in range(0, n, span)]
     next_span = ctx.Value("i", 0)
     results: list[list[tuple[bool, Any]] | None] = [None] * len(spans)
     procs = []

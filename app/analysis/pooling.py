@@ -140,6 +140,7 @@ def pool_groups(records: Sequence[Path | RunRecord]) -> tuple[list[PoolGroup], l
     """
     info = []
     by_text: dict[str, str] = {}  # experiment text -> fingerprint (one parse per text)
+    by_config: dict[str, str] = {}  # whole configuration text -> fingerprint
     config_of: dict[str, str] = {}  # fingerprint -> one configuration text with it
     for item in records:
         try:
@@ -147,11 +148,16 @@ def pool_groups(records: Sequence[Path | RunRecord]) -> tuple[list[PoolGroup], l
         except RecordError:
             continue  # not a record: the analysis skips it (or refuses it with --strict)
         config = str(a.get("config_yaml", ""))
-        text = experiment_text(config)
-        fp = by_text.get(text)
+        # why: a session's records mostly carry one text; hashing it is cheaper than
+        # cutting the experiment block out of it again for every record
+        fp = by_config.get(config)
         if fp is None:
-            fp = by_text[text] = config_fingerprint(config)
-            config_of.setdefault(fp, config)
+            text = experiment_text(config)
+            fp = by_text.get(text)
+            if fp is None:
+                fp = by_text[text] = config_fingerprint(config)
+                config_of.setdefault(fp, config)
+            by_config[config] = fp
         info.append(
             (
                 p,

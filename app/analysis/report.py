@@ -297,11 +297,12 @@ def _write_figures(
 
     rows = [an.row for an in analyses]
     table, names = model_table
+    # the costliest first (sweep 1.1 s, RMSE 1.0 s, ...), so that two workers end together
     todo: list[tuple[str, Callable[[], Path]]] = [
-        ("fig_detection_lag", lambda: plots.plot_detection_lags(rows, out / "detection_lag.png")),
-        ("fig_model_accuracy", lambda: plots.plot_model_accuracy(rows, out / "model_accuracy.png")),
-        ("fig_rmse", lambda: plots.plot_rmse(rows, out / "rmse.png")),
         ("fig_sweep", lambda: plots.plot_sweep(sweep, out / "sweep.png", rows)),
+        ("fig_rmse", lambda: plots.plot_rmse(rows, out / "rmse.png")),
+        ("fig_model_accuracy", lambda: plots.plot_model_accuracy(rows, out / "model_accuracy.png")),
+        ("fig_detection_lag", lambda: plots.plot_detection_lags(rows, out / "detection_lag.png")),
     ]
     example = _example_run(analyses)
     if example is not None and example.detection is not None:
@@ -311,7 +312,7 @@ def _write_figures(
             ("fig_models", lambda: plots.plot_accuracy_by_G(table, names, out / "models.png", rows))
         )
     n_jobs = min(len(todo), default_jobs(len(rows)) if jobs is None else jobs)
-    drawn = ordered_map(lambda item: item[1](), todo, n_jobs)
+    drawn = ordered_map(lambda item: item[1](), todo, n_jobs, span=1)
     return {name: path for (name, _draw), path in zip(todo, drawn, strict=True)}
 
 

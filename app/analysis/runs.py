@@ -26,6 +26,7 @@ from app.analysis.models import (
     DetectionModel,
     datasets_for,
     evaluate_model,
+    prepare_kernels,
     run_signals,
 )
 from app.analysis.parallel import ordered_map
@@ -626,6 +627,7 @@ def analyse_records(
             return rec
         return analyse_record(rec, definitions, n_values, root, models, grid)
 
+    prepare_kernels(models)
     out = []
     for item, an in zip(items, ordered_map(one, items, jobs), strict=True):
         if isinstance(an, _Unusable):

@@ -137,8 +137,8 @@ def run(args: argparse.Namespace) -> int:
             "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
             "the report by configuration and session"
         )
-    if not problems:
-        return _one(args, args.paths, args.out, definitions, None, True, loaded, skipped, models)
+    if not problems:  # checked just now: the report need not pool them again
+        return _one(args, args.paths, args.out, definitions, None, False, loaded, skipped, models)
     by_path = {rec.path: rec for rec in loaded}
     for line in problems:
         print(f"warning: {line}; the report is split into {len(groups)} groups", file=sys.stderr)
