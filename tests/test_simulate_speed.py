@@ -82,3 +82,40 @@ def test_unknown_kernel_method_is_refused() -> None:
     F, W = _inputs(SHORT, 1, seed=1)
     with pytest.raises(ValueError, match="method must be one of"):
         simulate_batch(coef, F, W, method="fast")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("deriv", [False, True])
+@pytest.mark.parametrize(
+    ("k0", "kr", "kend", "has_roi"),
+    [(30, 120, 160, True), (0, 50, 70, True), (30, 171, 170, False), (40, 20, 60, True)],
+)
+def test_compiled_scan_is_the_numpy_reductions_bit_for_bit(
+    deriv: bool, k0: int, kr: int, kend: int, has_roi: bool
+) -> None:
+    """One pass per case gives the maxima and first crossing of the numpy path, also with
+    NaN samples, a zero sigma, a ROI before the scan's start and tick 0 in the scan."""
+    from app.simulate.chunk import _first_cross_time, _maxima
+    from app.simulate.scan import compiled_scan, signal_window
+
+    rng = np.random.default_rng(11)
+    E = np.cumsum(rng.standard_normal((6, 200)), axis=1)
+    E[1, 90] = np.nan  # a NaN before the ROI, and one inside it
+    E[2, 130] = np.nan
+    E[3, :] = 0.0  # sigma 0: 0 / 0 is NaN everywhere
+    dt = 0.01
+    X = signal_window(E, 0, E.shape[1], deriv, dt)
+    sigma = np.nanstd(X[:, 10:60], axis=1, ddof=1)
+    sigma[3] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Z = np.abs(X) / sigma[:, None]
+    want: dict[str, np.ndarray] = {}
+    _maxima(want, "s", Z, (k0, kr, kend, has_roi))
+    want["s_t_cross_seed"] = _first_cross_time(Z, 1.5, k0, dt)
+    scan = compiled_scan()
+    assert scan is not None
+    got = [np.empty(6) for _ in range(4)]
+    scan(E, sigma, deriv, dt, k0, kr, kend, has_roi, 1.5, *got, np.empty(200), np.empty(3))
+    for key, v in zip(("pre_max", "roi_max", "all_max", "t_cross_seed"), got, strict=True):
+        np.testing.assert_array_equal(v, want[f"s_{key}"], err_msg=key)
+    assert np.isnan(got[2][1]) and np.isnan(got[2][3])  # NaN propagates as in ndarray.max
+    assert np.isfinite(got[3][0])  # a real crossing, not only NaNs

@@ -16,14 +16,18 @@ from typing import Literal
 import numpy as np
 
 from app.dynamics.sigmoid import sigmoid_weight
-from app.simulate.kernel import simulate_batch
-from app.simulate.loop import fcase, loop_coefficients, remnant_gains
+from app.simulate.kernel import LoopCoefficients, simulate_batch
+from app.simulate.loop import FCase, fcase, loop_coefficients, remnant_gains
+from app.simulate.scan import compiled_scan, signal_window
 from app.simulate.study import Study, case_table
 
 __all__ = ["FDOMAIN_COLUMNS", "fdomain_case", "noise_for_cases", "run_chunk"]
 
 #: Seed thresholds whose first-crossing time is kept per case (Section II.D.3).
 SEED_THRESHOLDS: dict[str, float] = {"e": 3.3, "de": 3.7}
+
+#: cases simulated and reduced together within a chunk (`run_chunk`)
+BATCH_CASES = 100
 
 FDOMAIN_COLUMNS: tuple[str, ...] = (
     "fcase_id",
@@ -178,27 +182,10 @@ def run_chunk(
     coef = loop_coefficients(study, fc)
     reals = cases["realization"]
     forcing_r = {r: _forcing_values(study, int(r)) for r in np.unique(reals)}
-    # Inputs built case-major (contiguous writes) and passed as (T, N) views.
-    F = np.stack([forcing_r[r] for r in reals], axis=0).T
     P = cases["P_n"]
     kn = np.array([remnant_gains(study, fc.kp_mult, float(p)) for p in P])
     q = np.sqrt(P / (1.0 - P))
-    W = _noise_rows(study, seed, ids)
-    W *= (q / math.sqrt(study.dt))[:, None]  # in place: the same products, one array fewer
-    W = W.T
-    # One contiguous row per case: every reduction then sums a row in the same order
-    # whatever the number of cases in the chunk (numpy reduces strided columns differently).
-    E = np.ascontiguousarray(simulate_batch(coef, F, W, method).T)
-    F_rows = F.T  # (N, T), contiguous: y = f_t - e for the models that threshold y
-    del F, W
     dt = study.dt
-    dE = np.empty_like(E)
-    dE[:, 0] = 0.0
-    np.subtract(E[:, 1:], E[:, :-1], out=dE[:, 1:])
-    dE[:, 1:] /= dt
-    ks0 = round(study.sigma_window[0] / dt)
-    ks1 = round(study.sigma_window[1] / dt)
-    k0 = round(study.scan_start / dt)
     M_pilot = study.M_ce + fc.dM
     kend = round(M_pilot / dt)
     has_roi = math.isfinite(roi_start)
@@ -212,24 +199,76 @@ def run_chunk(
     out["has_roi"] = np.full(ids.size, has_roi)
     if study.roi_gain_deg is not None:
         out["roi_gain"] = np.full(ids.size, bool(roi_gain) and has_roi)
+    # Cases go through in batches of BATCH_CASES: a batch's forcing, noise and error (3 x 9.6
+    # MB at 100 cases) mostly stay in the caches, where a chunk's (3 x 38 MB) went to memory
+    # and back. Two processes at once: 0.39 s a chunk in batches of 100 against 0.44-0.52 s
+    # whole (16: 0.49 s, 50: 0.45-0.49 s, 200: 0.43 s). Each case is computed alone, so the
+    # batch size changes no value.
+    parts = [
+        _batch(study, seed, ids[a : a + BATCH_CASES], coef, fc,
+               [forcing_r[r] for r in reals[a : a + BATCH_CASES]], q[a : a + BATCH_CASES],
+               (round(study.scan_start / dt), kr, kend, has_roi), method)
+        for a in range(0, ids.size, BATCH_CASES)
+    ]  # fmt: skip
+    for key in parts[0]:
+        out[key] = np.concatenate([part[key] for part in parts])
+    return out
+
+
+def _batch(
+    study: Study,
+    seed: int,
+    ids: np.ndarray,
+    coef: LoopCoefficients,
+    fc: FCase,
+    forcing: list[np.ndarray],
+    q: np.ndarray,
+    segments: tuple[int, int, int, bool],
+    method: Literal["auto", "compiled", "reference"],
+) -> dict[str, np.ndarray]:
+    """The reductions of `run_chunk` for some of its cases, in the chunk's column order."""
+    # Inputs built case-major (contiguous writes) and passed as (T, N) views.
+    F = np.stack(forcing, axis=0).T
+    W = _noise_rows(study, seed, ids)
+    W *= (q / math.sqrt(study.dt))[:, None]  # in place: the same products, one array fewer
+    W = W.T
+    # One contiguous row per case: every reduction then sums a row in the same order
+    # whatever the number of cases in the chunk (numpy reduces strided columns differently).
+    E = np.ascontiguousarray(simulate_batch(coef, F, W, method).T)
+    F_rows = F.T  # (N, T), contiguous: y = f_t - e for the models that threshold y
+    del F, W
+    dt = study.dt
+    ks0 = round(study.sigma_window[0] / dt)
+    ks1 = round(study.sigma_window[1] / dt)
+    k0, kr, kend, has_roi = segments
+    out: dict[str, np.ndarray] = {}
     weighted = [m for m in study.models if m.rule == "weighted"]
     keep_z: dict[str, np.ndarray] = {}
     need_z = {s for m in weighted for s in m.signals}
-    for name, X in (("e", E), ("de", dE)):
-        sigma = X[:, ks0:ks1].std(axis=1, ddof=1)
-        Z = np.abs(X)
-        Z /= sigma[:, None]
-        if name in need_z:
-            keep_z[name] = Z
+    scan = None if method == "reference" else compiled_scan()
+    for name in ("e", "de"):
+        deriv = name == "de"
+        sigma = signal_window(E, ks0, ks1, deriv, dt).std(axis=1, ddof=1)
         out[f"sigma_{name}"] = sigma
-        _maxima(out, name, Z, (k0, kr, kend, has_roi))
-        out[f"{name}_t_cross_seed"] = _first_cross_time(Z, SEED_THRESHOLDS[name], k0, dt)
+        if scan is not None and name not in need_z:  # one pass, |s| / sigma never stored
+            got = [np.empty(ids.size) for _ in range(4)]
+            scan(E, sigma, deriv, dt, k0, kr, kend, has_roi, SEED_THRESHOLDS[name], *got,
+                 np.empty(E.shape[1]), np.empty(3))  # fmt: skip
+            for key, v in zip(("pre_max", "roi_max", "all_max", "t_cross_seed"), got, strict=True):
+                out[f"{name}_{key}"] = v
+        else:
+            Z = np.abs(signal_window(E, 0, E.shape[1], deriv, dt))
+            Z /= sigma[:, None]
+            if name in need_z:
+                keep_z[name] = Z
+            _maxima(out, name, Z, segments)
+            out[f"{name}_t_cross_seed"] = _first_cross_time(Z, SEED_THRESHOLDS[name], k0, dt)
+            del Z
         out[f"{name}_rms_roi"] = (
-            np.sqrt(np.mean(X[:, kr : kend + 1] ** 2, axis=1))
+            np.sqrt(np.mean(signal_window(E, kr, kend + 1, deriv, dt) ** 2, axis=1))
             if has_roi
             else np.full(ids.size, np.nan)
         )
-    segments = (k0, kr, kend, has_roi)
     for name in study.signals[2:]:
         X = _extra_signal(name, E, F_rows, dt, study.e_lowpass_hz)
         sigma = X[:, ks0:ks1].std(axis=1, ddof=1)
