@@ -187,11 +187,20 @@ def run(args: argparse.Namespace) -> int:
         print(text)
         print(f"readings: {opts.out / 'readings.md'}")
         return 0
+    import logging
+
     import pyarrow.parquet as pq
 
     from app.simulate.onset import model_rows, write_study_outputs
     from app.simulate.runner import run_study
 
+    # A result fetch that times out (`runner._collect`, a worker lost) leaves distributed's
+    # "Couldn't gather ... rescheduling" warning and an unretrieved AllExit of its gather
+    # task, which asyncio prints as a traceback when the task is collected, possibly at
+    # exit. The case is handled and reported in one line, so neither reaches the terminal.
+    # Set here, by the command that owns the terminal, not by the library.
+    logging.getLogger("distributed.client").setLevel(logging.ERROR)
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     rows = []
     for part, study in parts:
         popts = dataclasses.replace(opts, out=opts.out / part) if definition.has_parts else opts

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -377,12 +376,6 @@ def _collect(
     from dask.distributed import wait
     from distributed.scheduler import KilledWorker
 
-    # A fetch that times out (below) leaves distributed's "Couldn't gather ... rescheduling"
-    # warning and an unretrieved AllExit of its gather task, which asyncio prints as a
-    # traceback when the task is collected, possibly at exit. The case is handled and
-    # reported in one line, so neither reaches the experimenter's terminal.
-    logging.getLogger("distributed.client").setLevel(logging.ERROR)
-    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     pending = set(futures)
     alone_since: float | None = None
     try:
