@@ -40,6 +40,7 @@ from app.analysis.detection import (
     window_mask,
 )
 from app.errors import ConfigError
+from app.jit import compile_loop
 from app.record.layout import Col
 
 __all__ = [
@@ -349,11 +350,7 @@ def _best_lags_loop(
 @cache
 def _compiled_best_lags() -> Callable[..., Any] | None:
     """The numba-compiled lag loop, or None without numba (compiled once, cached on disk)."""
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.njit(cache=True, fastmath=False, error_model="numpy")(_best_lags_loop)
+    return compile_loop(_best_lags_loop)
 
 
 def prepare_kernels(models: Sequence[DetectionModel]) -> None:

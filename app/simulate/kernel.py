@@ -37,6 +37,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from app.jit import compile_loop
+
 __all__ = ["KERNEL_METHODS", "LoopCoefficients", "simulate_batch", "simulate_batch_reference"]
 
 #: Values of ``simulate_batch(method=...)``.
@@ -286,11 +288,7 @@ def _compiled_loop(
 @cache
 def _compiled() -> Callable[..., Any] | None:
     """The numba-compiled loop, or None without numba (compiled once per process)."""
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.njit(cache=True, fastmath=False, error_model="numpy")(_compiled_loop)
+    return compile_loop(_compiled_loop)
 
 
 def simulate_batch(

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from app.jit import compile_loop
+
 __all__ = ["compiled_scan", "signal_window"]
 
 
@@ -97,11 +99,7 @@ def _scan_loop(
 @cache
 def compiled_scan() -> Callable[..., Any] | None:
     """The compiled `_scan_loop`, or None without numba (compiled once, cached on disk)."""
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.njit(cache=True, fastmath=False, error_model="numpy")(_scan_loop)
+    return compile_loop(_scan_loop)
 
 
 def signal_window(E: np.ndarray, a: int, b: int, deriv: bool, dt: float) -> np.ndarray:
