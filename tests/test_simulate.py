@@ -21,7 +21,7 @@ from app.simulate.kernel import simulate_batch
 from app.simulate.loop import FCase, fcase, fdomain_margins, loop_coefficients, var_pilots
 from app.simulate.outputs import fig9
 from app.simulate.readings import Reading, distance, readings_table, seed_inconsistency
-from app.simulate.reduce import best_n, categories, fcase_best, table5
+from app.simulate.reduce import Sweep, accuracy_by_fcase, best_n, categories, fcase_best, table5
 from app.simulate.runner import plan_chunks
 from app.simulate.study import MC_REALIZATION_PHASES, Study, case_table, select_cases
 
@@ -372,6 +372,48 @@ def test_table5_and_best_n_from_hand_made_groups() -> None:
     assert bn["n"] == 3.6 and bn["accuracy_pct"] == 100.0
     de = next(r for r in table5(cols, grid, "dyn1", (0.5,)) if r["signal"] == "de")
     assert de["accuracy_pct"] == 0.0 and de["trigger_n"] == 2.0  # all FN: first n
+
+
+@pytest.mark.parametrize("rule", ["dyn1", "fn", "exclude", "mixed"])
+def test_accuracy_per_fcase_is_the_plain_count_in_any_row_order(rule: str) -> None:
+    # 7 f-cases of unequal size, rows shuffled: each f-case's accuracy at each n is its
+    # (TP + TN) / counted cases, counted one f-case at a time by a loop written here
+    rng = np.random.default_rng(4)
+    sizes = [3, 1, 5, 2, 4, 6, 2]
+    fc = np.repeat(np.arange(len(sizes)) * 10 + 3, sizes)
+    n = fc.size
+    pre = rng.uniform(0, 5, n)
+    pre[rng.random(n) < 0.2] = np.nan  # no scan before the ROI
+    roi = rng.uniform(0, 8, n)
+    cols = _cols(
+        fcase_id=fc.tolist(),
+        G_ce=np.where(fc < 40, 0.5, 100.0).tolist(),
+        has_roi=(rng.random(n) < 0.6).tolist(),
+        dM=rng.choice([0.0, 3.0], n).tolist(),
+        e_pre_max=pre.tolist(),
+        e_roi_max=roi.tolist(),
+        e_all_max=np.fmax(pre, roi).tolist(),
+    )
+    order = rng.permutation(n)
+    shuffled = {k: v[order] for k, v in cols.items()}
+    grid = np.array([1.0, 2.5, 4.0, 6.0])
+    ids, acc = accuracy_by_fcase(shuffled, "e", grid, rule)
+    assert ids.tolist() == sorted(set(fc.tolist()))
+    cat = categories(shuffled, "e", grid, rule)
+    for row, f in enumerate(ids):
+        mine = cat[shuffled["fcase_id"] == f]
+        for j in range(grid.size):
+            counted = [c for c in mine[:, j] if c >= 0]
+            want = 100.0 * sum(c in (0, 1) for c in counted) / len(counted) if counted else None
+            if want is None:
+                assert np.isnan(acc[row, j])
+            else:
+                assert acc[row, j] == want
+    # the sweep keeps what it computed, and gives the same as the functions
+    sweep = Sweep(shuffled, grid)
+    assert sweep.accuracy("e", rule) is sweep.accuracy("e", rule)
+    assert np.array_equal(sweep.accuracy("e", rule), acc, equal_nan=True)
+    assert sweep.g_of.tolist() == [0.5, 0.5, 0.5, 0.5, 100.0, 100.0, 100.0]
 
 
 # --- Fig. 9 and the readings table ------------------------------------------------------------

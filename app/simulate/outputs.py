@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 
-from app.simulate.reduce import SIGNALS, best_n, fcase_best, table5
+from app.simulate.reduce import SIGNALS, Sweep
 from app.simulate.study import TN_RULES, Study
 
 if TYPE_CHECKING:
@@ -63,11 +63,12 @@ def _cols(cases: pa.Table) -> dict[str, np.ndarray]:
     return {name: cases.column(name).to_numpy() for name in cases.column_names}
 
 
-def fig9(study: Study, cols: dict[str, np.ndarray]) -> Any:
+def fig9(study: Study, cols: dict[str, np.ndarray], sweep: Sweep | None = None) -> Any:
     """Fig. 9 form: per G_CE, box of the per-f-case best accuracy and of its trigger n.
 
     Four panels, (a) e(t) and (b) de/dt accuracy above, (c) e(t) and (d) de/dt trigger n
-    below; the seed's Table 5 means are marked at the G_CE values it has.
+    below; the seed's Table 5 means are marked at the G_CE values it has. ``sweep``: the
+    sweep of ``cols`` if one is at hand (its accuracies are then not computed again).
 
     Returns
     -------
@@ -80,11 +81,11 @@ def fig9(study: Study, cols: dict[str, np.ndarray]) -> Any:
 
     # not sharex: each boxplot sets its own ticks, and shared axes would pile them up
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
-    grid = np.asarray(study.n_grid)
+    sweep = sweep if sweep is not None else Sweep(cols, np.asarray(study.n_grid))
     labels = [f"{g:g}" for g in study.G_ce]
     x = list(range(1, len(study.G_ce) + 1))
     for j, sig in enumerate(SIGNALS):
-        b = fcase_best(cols, sig, grid, study.tn_rule)
+        b = sweep.fcase_best(sig, study.tn_rule)
         for i, key in enumerate(("accuracy_pct", "trigger_n")):
             ax = axes[i][j]
             data = [b[key][(b["G_ce"] == g) & np.isfinite(b[key])] for g in study.G_ce]
@@ -106,11 +107,13 @@ def fig9(study: Study, cols: dict[str, np.ndarray]) -> Any:
     return fig
 
 
-def boxplots(study: Study, cols: dict[str, np.ndarray], path: Path) -> None:
+def boxplots(
+    study: Study, cols: dict[str, np.ndarray], path: Path, sweep: Sweep | None = None
+) -> None:
     """Write :func:`fig9` to ``path`` (atomically)."""
     import matplotlib.pyplot as plt
 
-    fig = fig9(study, cols)
+    fig = fig9(study, cols, sweep)
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
@@ -133,14 +136,14 @@ def write_outputs(
     """Write table5.csv, best_n.csv, fig9_boxplots.png and report.md into ``opts.out``."""
     out = opts.out
     cols = _cols(cases)
-    grid = np.asarray(study.n_grid)
-    t5 = table5(cols, grid, study.tn_rule, study.G_ce)
-    bn = best_n(cols, grid, study.tn_rule, study.G_ce)
+    sweep = Sweep(cols, np.asarray(study.n_grid))
+    t5 = sweep.table5(study.tn_rule, study.G_ce)
+    bn = sweep.best_n(study.tn_rule, study.G_ce)
     _write_csv(out / "table5.csv", t5, ["signal", "G_ce", "accuracy_pct", "trigger_n"])
     _write_csv(out / "best_n.csv", bn, ["signal", "G_ce", "n", "accuracy_pct"])
-    boxplots(study, cols, out / "fig9_boxplots.png")
+    boxplots(study, cols, out / "fig9_boxplots.png", sweep)
     fc = {name: fcases.column(name).to_numpy() for name in fcases.column_names}
-    lines = _report(study, opts, cols, fc, t5, bn, wall_s, chunks_computed)
+    lines = _report(study, opts, cols, sweep, fc, t5, bn, wall_s, chunks_computed)
     tmp = out / "report.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")
     os.replace(tmp, out / "report.md")
@@ -150,6 +153,7 @@ def _report(
     study: Study,
     opts: RunOptions,
     cols: dict[str, np.ndarray],
+    sweep: Sweep,
     fc: dict[str, np.ndarray],
     t5: list[dict[str, Any]],
     bn: list[dict[str, Any]],
@@ -208,10 +212,9 @@ def _report(
     L.append("")
     L.append("| rule | signal | " + " | ".join(f"G_CE {g:g}" for g in study.G_ce) + " |")
     L.append("|---|---|" + "---|" * len(study.G_ce))
-    grid = np.asarray(study.n_grid)
     for rule in TN_RULES:
-        t5r = table5(cols, grid, rule, study.G_ce)
-        bnr = best_n(cols, grid, rule, study.G_ce)
+        t5r = sweep.table5(rule, study.G_ce)
+        bnr = sweep.best_n(rule, study.G_ce)
         for sig in SIGNALS:
             cells = [
                 f"{_fmt(a['accuracy_pct'])} / {_fmt(a['trigger_n'])}; {_fmt(b['n'], 1)}"

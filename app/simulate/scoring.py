@@ -60,6 +60,9 @@ MODEL_CATEGORY_CODES: dict[int, str] = {
 #: 5 % -> 95 % of a sigmoid takes ``ln(19) * 2 / G`` seconds (the seed's T_tr)
 _TR_FACTOR = 2.0 * math.log(19.0)
 
+# int8 scalars, so that np.where builds int8 arrays, not int64 ones 8 times the size
+_I8: dict[int, np.int8] = {c: np.int8(c) for c in MODEL_CATEGORY_CODES}
+
 
 def transition_time_s(G: float) -> float:
     """The seed's transition time ``T_tr`` [s] (5 % to 95 % of the sigmoid) of rate ``G``."""
@@ -94,20 +97,20 @@ def _category(
         if "roi_gain" in cols
         else np.zeros_like(has)
     )
-    loss = np.where(P, 2, np.where(W, 0, 3))
-    rise = np.where(W, 2, 0)
+    loss = np.where(P, _I8[2], np.where(W, _I8[0], _I8[3]))
+    rise = np.where(W, _I8[2], _I8[0])
     if tn_rule == "dyn1":
-        without = np.where(A, 2, 1)
+        without = np.where(A, _I8[2], _I8[1])
     elif tn_rule == "fn":
-        without = np.where(A, 2, 3)
+        without = np.where(A, _I8[2], _I8[3])
     elif tn_rule == "exclude":
-        without = np.full(A.shape, -1)
+        without = np.full(A.shape, _I8[-1])
     elif tn_rule == "mixed":
         same_time = (np.asarray(cols["dM"], dtype=float) == 0.0)[:, None]
-        without = np.where(same_time, -1, np.where(A, 2, 1))
+        without = np.where(same_time, _I8[-1], np.where(A, _I8[2], _I8[1]))
     else:
         raise ValueError(f"unknown tn_rule {tn_rule!r}")
-    return np.where(has, np.where(gain, rise, loss), without).astype(np.int8)
+    return np.where(has, np.where(gain, rise, loss), without).astype(np.int8, copy=False)
 
 
 def model_categories(
@@ -143,7 +146,7 @@ def model_categories(
         same = np.all(cats == first[None], axis=0)
         wrong = np.where(same, first, 4)
         # TP and TN never both occur in one case (they need different kinds of case)
-        right = np.where(np.any(cats == 0, axis=0), 0, 1)
+        right = np.where(np.any(cats == 0, axis=0), _I8[0], _I8[1])
         return np.where(np.any(correct, axis=0), right, wrong).astype(np.int8)
     if model.rule not in ("earlier", "later"):
         raise ValueError(f"unknown rule {model.rule!r}")
