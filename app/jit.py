@@ -13,7 +13,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["compile_loop"]
+__all__ = ["LOOP_METHODS", "choose_loop", "compile_loop"]
+
+#: Values of a ``method`` argument that picks a compiled loop or its numpy version.
+LOOP_METHODS: tuple[str, ...] = ("auto", "compiled", "reference")
 
 
 def compile_loop(fn: Callable[..., Any]) -> Callable[..., Any] | None:
@@ -24,3 +27,33 @@ def compile_loop(fn: Callable[..., Any]) -> Callable[..., Any] | None:
     except ImportError:
         return None
     return numba.njit(cache=True, fastmath=False, error_model="numpy")(fn)
+
+
+def choose_loop(
+    method: str, compiled: Callable[[], Callable[..., Any] | None]
+) -> Callable[..., Any] | None:
+    """The compiled loop that ``method`` asks for, or None for the numpy version.
+
+    Parameters
+    ----------
+    method : {"auto", "compiled", "reference"}
+        ``auto``: the compiled loop where numba is installed; ``compiled``: that loop, or an
+        error; ``reference``: the numpy version (None).
+    compiled : callable
+        Gives the compiled loop, or None without numba (the caller's cached `compile_loop`).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``method``.
+    RuntimeError
+        ``compiled`` without numba.
+    """
+    if method not in LOOP_METHODS:
+        raise ValueError(f"method must be one of {LOOP_METHODS}, got {method!r}")
+    if method == "reference":
+        return None
+    loop = compiled()
+    if loop is None and method == "compiled":
+        raise RuntimeError("method='compiled' needs numba (pip install numba)")
+    return loop

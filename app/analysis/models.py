@@ -40,7 +40,7 @@ from app.analysis.detection import (
     window_mask,
 )
 from app.errors import ConfigError
-from app.jit import compile_loop
+from app.jit import choose_loop, compile_loop
 from app.record.layout import Col
 
 __all__ = [
@@ -373,12 +373,8 @@ def _best_lags(
     method: str,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best normalised cross-correlation per window and the lag [ticks] that gives it."""
-    if method not in ("auto", "compiled", "reference"):
-        raise ValueError(f"method must be auto, compiled or reference, got {method!r}")
-    loop = None if method == "reference" else _compiled_best_lags()
+    loop = choose_loop(method, _compiled_best_lags)
     if loop is None:
-        if method == "compiled":
-            raise RuntimeError("method='compiled' needs numba (pip install numba)")
         return _best_lags_reference(uu, dy, eu, ey, w, lmax)
     m = uu.size - w + 1
     best = np.full(m, -np.inf)

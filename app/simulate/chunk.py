@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 
 from app.dynamics.sigmoid import sigmoid_weight
+from app.jit import choose_loop
 from app.simulate.kernel import LoopCoefficients, simulate_batch
 from app.simulate.loop import FCase, fcase, loop_coefficients, remnant_gains
 from app.simulate.scan import compiled_scan, signal_window
@@ -245,7 +246,7 @@ def _batch(
     weighted = [m for m in study.models if m.rule == "weighted"]
     keep_z: dict[str, np.ndarray] = {}
     need_z = {s for m in weighted for s in m.signals}
-    scan = None if method == "reference" else compiled_scan()
+    scan = choose_loop(method, compiled_scan)
     for name in ("e", "de"):
         deriv = name == "de"
         sigma = signal_window(E, ks0, ks1, deriv, dt).std(axis=1, ddof=1)

@@ -37,12 +37,12 @@ from typing import Any, Literal
 
 import numpy as np
 
-from app.jit import compile_loop
+from app.jit import LOOP_METHODS, choose_loop, compile_loop
 
 __all__ = ["KERNEL_METHODS", "LoopCoefficients", "simulate_batch", "simulate_batch_reference"]
 
 #: Values of ``simulate_batch(method=...)``.
-KERNEL_METHODS: tuple[str, ...] = ("auto", "compiled", "reference")
+KERNEL_METHODS: tuple[str, ...] = LOOP_METHODS
 
 
 @dataclass(frozen=True)
@@ -317,12 +317,8 @@ def simulate_batch(
         Error ``e = f_t - y`` at every tick [deg]. All states start at rest. The compiled
         loop returns the transpose of a C-contiguous ``(N, T)`` array.
     """
-    if method not in KERNEL_METHODS:
-        raise ValueError(f"method must be one of {KERNEL_METHODS}, got {method!r}")
-    loop = None if method == "reference" else _compiled()
+    loop = choose_loop(method, _compiled)
     if loop is None:
-        if method == "compiled":
-            raise RuntimeError("method='compiled' needs numba (pip install numba)")
         return simulate_batch_reference(coef, forcing, noise)
     T = coef.n_steps
     if forcing.shape != noise.shape or forcing.shape[0] != T:
