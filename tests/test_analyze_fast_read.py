@@ -24,7 +24,15 @@ from app.analysis.detection import derivative
 from app.analysis.models import lag_estimate, resolve_models
 from app.analysis.parallel import ordered_map
 from app.analysis.report import AnalysisOutput, analyze
-from app.analysis.runs import ANALYSIS_ATTRS, ANALYSIS_DATASETS, analyse_records, load_records
+from app.analysis.runs import (
+    ANALYSIS_ATTRS,
+    ANALYSIS_DATASETS,
+    analyse_records,
+    load_records,
+    mark_blocks,
+    mark_exclusions,
+    read_and_analyse,
+)
 from app.errors import RecordError
 from app.record.hdf5 import read_record, write_record
 from app.record.layout import REQUIRED_ATTRS
@@ -217,6 +225,32 @@ def test_parallel_reading_and_analysis_of_records_in_memory(
         assert x.tune is not None and y.tune is not None
         for k in x.tune.crossings:
             np.testing.assert_array_equal(x.tune.crossings[k], y.tune.crossings[k])
+
+
+def test_read_and_analyse_in_one_pass_is_the_two_passes(
+    experiment: tuple[Path, list[Path]], tmp_path: Path
+) -> None:
+    root, paths = experiment
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"nope")
+    mixed = [*paths[:7], bad, *paths[7:]]
+    d = Definitions()
+    models = resolve_models(d, ["e_de", "e_de_lag"])
+    ds = (*ANALYSIS_DATASETS, "u", "y")
+    two = analyse_records(load_records(paths, ds, jobs=1), d, root=root, models=models, jobs=1)
+    for jobs in (1, 2):
+        skipped: list[tuple[Path, str]] = []
+        pairs = read_and_analyse(mixed, d, skipped, root=root, models=models, jobs=jobs)
+        assert [s[0] for s in skipped] == [bad]
+        assert [rec.path for rec, _ in pairs] == paths
+        # the records keep what pooling reads and none of their datasets
+        assert all(rec.data == {} and rec.attrs["participant"] for rec, _ in pairs)
+        one = [an for _, an in pairs]
+        mark_exclusions(one, d)
+        mark_blocks(one)
+        _same_rows(one, two)
+        with pytest.raises(RecordError, match=r"bad\.h5: not an HDF5 file"):
+            read_and_analyse(mixed, d, None, root=root, models=models, jobs=jobs)
 
 
 def _same_rows(a: list, b: list) -> None:

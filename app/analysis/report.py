@@ -19,16 +19,17 @@ import numpy as np
 
 from app.analysis.definitions import Definitions
 from app.analysis.detection import derivative
-from app.analysis.models import DetectionModel, datasets_for, resolve_models
+from app.analysis.models import DetectionModel, resolve_models
 from app.analysis.parallel import default_jobs, ordered_map
 from app.analysis.pooling import common_root, pooling_problems
 from app.analysis.report_md import write_report
 from app.analysis.runs import (
-    ANALYSIS_DATASETS,
     RunAnalysis,
     analyse_records,
     find_records,
-    load_records,
+    mark_blocks,
+    mark_exclusions,
+    read_and_analyse,
     sweep_values,
     write_csv,
     write_runs_csv,
@@ -110,6 +111,8 @@ def analyze(
     models: Sequence[DetectionModel] | None = None,
     tune: bool = False,
     jobs: int | None = None,
+    analysed: Sequence[RunAnalysis] | None = None,
+    started: float | None = None,
 ) -> AnalysisOutput:
     """Analyse records and write the report directory.
 
@@ -148,6 +151,12 @@ def analyze(
     jobs : int, optional
         Processes reading and analysing the records (`app.analysis.parallel.ordered_map`;
         None: one per CPU for a large set, 1: this process). Every table is the same.
+    analysed : sequence of RunAnalysis, optional
+        With ``loaded``: the analyses of those records, not yet marked
+        (`app.analysis.runs.read_and_analyse`); they are marked here, not analysed again.
+    started : float, optional
+        ``time.perf_counter()`` when the caller began (the reading): the reported seconds
+        count from then. None: from this call.
 
     Returns
     -------
@@ -158,7 +167,7 @@ def analyze(
     UserError
         Missing path, no records found, or a file that is not a run record.
     """
-    start = time.perf_counter()
+    start = time.perf_counter() if started is None else started
     records, partials = find_records(paths)
     if not records:
         where = ", ".join(str(p) for p in paths)
@@ -167,18 +176,28 @@ def analyze(
     skipped = list(skipped)
     if models is None:
         models = resolve_models(definitions)
-    if loaded is None:
-        datasets = (*ANALYSIS_DATASETS, *datasets_for(models))
-        loaded = load_records(records, datasets, skipped, lambda p: p not in named, jobs=jobs)
+    root = root or common_root(paths)
+    if loaded is None:  # one pass: each record read and analysed by the same worker
+        pairs = read_and_analyse(
+            records, definitions, skipped, lambda p: p not in named, root, models, tune,
+            jobs=jobs,
+        )  # fmt: skip
+        loaded = [rec for rec, _ in pairs]
+        analysed = [an for _, an in pairs]
     if check_pooling and (problems := pooling_problems(loaded)):
         raise UserError(
             "; ".join(problems) + ": analyse them separately, or pass --allow-mixed to split "
             "the report by configuration and session"
         )
-    analyses = analyse_records(
-        loaded, definitions, skipped, lambda p: p not in named, root or common_root(paths), models,
-        tune, jobs=jobs,
-    )  # fmt: skip
+    if analysed is None:
+        analyses = analyse_records(
+            loaded, definitions, skipped, lambda p: p not in named, root, models, tune,
+            jobs=jobs,
+        )  # fmt: skip
+    else:
+        analyses = list(analysed)
+        mark_exclusions(analyses, definitions)
+        mark_blocks(analyses)
     if skipped and strict:
         first, why = skipped[0]
         raise UserError(

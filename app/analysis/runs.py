@@ -52,6 +52,7 @@ __all__ = [
     "mark_blocks",
     "mark_exclusions",
     "model_columns",
+    "read_and_analyse",
     "record_steady_state_s",
     "repeated_files",
     "sweep_values",
@@ -587,6 +588,63 @@ def load_records(
             _skip_or_raise(path, rec, skipped, skip_ok)
             continue
         out.append(rec)
+    return out
+
+
+def read_and_analyse(
+    records: Iterable[str | os.PathLike[str]],
+    definitions: Definitions,
+    skipped: list[tuple[Path, str]] | None = None,
+    skip_ok: Callable[[Path], bool] = lambda _p: True,
+    root: Path | None = None,
+    models: Sequence[DetectionModel] = (),
+    tune: bool = False,
+    *,
+    jobs: int | None = None,
+) -> list[tuple[RunRecord, RunAnalysis]]:
+    """Read and analyse each record in one pass: `load_records` and `analyse_records` in one.
+
+    Each worker reads a record and analyses it at once, so its datasets never travel between
+    processes (960 records: 6.6-7.4 s against 8.0-8.6 s for the two passes). The exclusions
+    and display blocks are not marked: they depend on the records analysed together, so
+    the caller pools the records first and marks each group (``analyze(analysed=...)``).
+
+    Parameters
+    ----------
+    records : iterable of path-like
+    definitions, skipped, skip_ok, root, models, tune, jobs
+        As in `analyse_records` (and `load_records` for ``skipped`` and ``skip_ok``).
+
+    Returns
+    -------
+    list of (RunRecord, RunAnalysis)
+        Per usable record, in order: the record with its attributes only (what pooling
+        reads; ``data`` is empty) and its analysis.
+
+    Raises
+    ------
+    RecordError
+        A record that cannot be read, when it may not be skipped.
+    """
+    n_values = sweep_values(definitions)
+    datasets = (*ANALYSIS_DATASETS, *datasets_for(models))
+    grid = n_values if tune else None
+    paths = [Path(item) for item in records]
+
+    def one(path: Path) -> tuple[RunRecord, RunAnalysis] | _Unusable:
+        rec = _read_usable(path, datasets)
+        if isinstance(rec, _Unusable):
+            return rec
+        an = analyse_record(rec, definitions, n_values, root, models, grid)
+        return RunRecord(path=rec.path, attrs=rec.attrs, data={}), an
+
+    prepare_kernels(models)
+    out = []
+    for path, got in zip(paths, ordered_map(one, paths, jobs), strict=True):
+        if isinstance(got, _Unusable):
+            _skip_or_raise(path, got, skipped, skip_ok)
+            continue
+        out.append(got)
     return out
 
 

@@ -95,10 +95,12 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the analysis; returns the exit status."""
+    import time
+
     from app.analysis.definitions import load_definitions
-    from app.analysis.models import datasets_for, resolve_models
+    from app.analysis.models import resolve_models
     from app.analysis.pooling import common_root, pool_groups
-    from app.analysis.runs import ANALYSIS_DATASETS, find_records, load_records
+    from app.analysis.runs import find_records, read_and_analyse
     from app.errors import UserError
     from app.record.lock import locked_by
 
@@ -121,11 +123,17 @@ def run(args: argparse.Namespace) -> int:
         pid = locked_by(p)
         if pid is not None:
             print(f"note: {p}: recording in progress by pid {pid} (not read)", file=sys.stderr)
-    # each record is read once, here: pooling and every report use the records in memory
+    # each record is read and analysed once, here (one pass, app.analysis.runs): pooling
+    # reads the attributes, and every report marks and tabulates the analyses of its group
+    started = time.perf_counter()
     named = {Path(p) for p in args.paths if Path(p).is_file()}
     skipped: list[tuple[Path, str]] = []
-    datasets = (*ANALYSIS_DATASETS, *datasets_for(models))
-    loaded = load_records(records, datasets, skipped, lambda p: p not in named)
+    root = common_root(args.paths)
+    pairs = read_and_analyse(
+        records, definitions, skipped, lambda p: p not in named, root, models, args.tune
+    )
+    loaded = [rec for rec, _ in pairs]
+    analysis_of = {rec.path: an for rec, an in pairs}
     if roi_table is not None:
         from app.analysis.roi_data import match_rois
 
@@ -138,13 +146,15 @@ def run(args: argparse.Namespace) -> int:
             "the report by configuration and session"
         )
     if not problems:  # checked just now: the report need not pool them again
-        return _one(args, args.paths, args.out, definitions, None, False, loaded, skipped, models)
+        return _one(
+            args, args.paths, args.out, definitions, None, False, loaded, skipped, models,
+            [an for _, an in pairs], started,
+        )  # fmt: skip
     by_path = {rec.path: rec for rec in loaded}
     for line in problems:
         print(f"warning: {line}; the report is split into {len(groups)} groups", file=sys.stderr)
     from app.analysis.report import NothingIncluded
 
-    root = common_root(args.paths)
     status = 0
     for g in groups:
         print(f"group {g.label}: {len(g.records)} records")
@@ -160,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
                 mine,
                 None,
                 models,
+                [analysis_of[p] for p in g.records],
             )
         except NothingIncluded as exc:  # the other groups still get their report
             print(f"trackexp analyze: group {g.label}: {exc}", file=sys.stderr)
@@ -177,8 +188,11 @@ def _one(
     loaded: list[Any],
     skipped: list[tuple[Path, str]] | None = None,
     models: Any = None,
+    analysed: list[Any] | None = None,
+    started: float | None = None,
 ) -> int:
-    """One report directory: the analysis of ``paths`` into ``out_dir``."""
+    """One report directory: the analysis of ``paths`` into ``out_dir`` (``analysed``: the
+    records' analyses, unmarked; ``started``: when their reading began)."""
     from app.analysis.report import analyze
     from app.errors import UserError
     from app.record.folders import disk_full_message, is_disk_full, prepare_out_dir
@@ -199,6 +213,8 @@ def _one(
             skipped=skipped or [],
             models=models,
             tune=args.tune,
+            analysed=analysed,
+            started=started,
         )
     except (OSError, RuntimeError) as exc:
         if not is_disk_full(exc):
