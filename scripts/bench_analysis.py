@@ -18,9 +18,10 @@ repetitions of each stage:
   on a sample of records, scaled to all of them, beside the present one;
 - compute only (records in memory): the per-run analysis, the models and the sweep, serial
   and parallel;
-- ``analyze`` as the command runs it (read, pool, analyse, tables, report.md), the former
-  path (every attribute, serial) beside the present one serial and parallel, without the
-  figures, and the figures alone (``analyze`` with minus without);
+- ``analyze`` as the command runs it, the former path (every attribute read, serial, pooled,
+  then analysed in a second pass) beside the present one (``read_and_analyse``: each record
+  read and analysed by one worker in one pass, then pooled, tables, report.md) serial and
+  parallel, without the figures, and the figures alone (``analyze`` with minus without);
 - ``trackexp analyze`` as a command (a new Python process: imports included), with and
   without the figures.
 
@@ -62,6 +63,7 @@ from app.analysis.runs import (
     analyse_records,
     find_records,
     load_records,
+    read_and_analyse,
     sweep_values,
 )
 from app.analysis.sweep import sweep_table
@@ -302,12 +304,18 @@ def main() -> int:
 
     def pipeline(j: int | None, former: bool, plots: bool, out: Path) -> None:
         """What ``trackexp analyze`` does: read once, pool, analyse, write."""
-        if former:  # every attribute, in this process
+        if former:  # every attribute, in this process; then analysed in a second pass
             loaded: list[RunRecord] = [read_record(p, datasets) for p in paths]
-        else:
-            loaded = load_records(paths, datasets, jobs=j)
+            pool_groups(loaded)
+            analyze([root], out, d, plots=plots, loaded=loaded, models=models, jobs=j)
+            return
+        # as the command now: each record read and analysed in one pass, then pooled
+        pairs = read_and_analyse(paths, d, root=root, models=models, jobs=j)
+        loaded = [rec for rec, _ in pairs]
         pool_groups(loaded)
-        analyze([root], out, d, plots=plots, loaded=loaded, models=models, jobs=j)
+        analysed = [an for _, an in pairs]
+        analyze([root], out, d, plots=plots, loaded=loaded, models=models, jobs=j,
+                analysed=analysed)  # fmt: skip
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_analysis_out_"))
     cli = [sys.executable, "-m", "app", "analyze", str(root), "--models", args.models]
