@@ -153,7 +153,7 @@ def _ce_discretisation(study: Study, G_ce: float) -> tuple[np.ndarray, np.ndarra
     out = (
         pairA[idx],
         pairB[idx],
-        Kc.copy() if study.ce_gain_on == "output" else np.ones_like(t),
+        Kc if study.ce_gain_on == "output" else np.ones_like(t),  # Kc: a new array, ours
     )
     for a in out:
         a.flags.writeable = False
