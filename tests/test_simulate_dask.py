@@ -442,3 +442,26 @@ def test_a_result_lost_with_the_last_worker_stops_and_does_not_hang() -> None:
             assert time.monotonic() - t0 < 120  # bounded (the test's own timeout is 300 s)
     finally:
         _stop(procs)
+
+
+def test_client_warnings_stay_off_the_terminal_once_distributed_is_imported() -> None:
+    # distributed's import sets the level of its own loggers from its configuration, so a
+    # level set before it (the command sets its loggers before any cluster starts) would be
+    # undone and "Couldn't gather ... rescheduling" would reach the terminal; a new
+    # interpreter, so that distributed is imported after the command's setting
+    code = (
+        "import logging\n"
+        "from app.cli.simulate import quiet_dask_loggers\n"
+        "quiet_dask_loggers()\n"
+        "import distributed\n"
+        "log = logging.getLogger('distributed.client')\n"
+        "log.warning('a warning that must not show')\n"
+        "log.error('an error that must show')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert "a warning that must not show" not in r.stderr
+    assert "an error that must show" in r.stderr

@@ -158,6 +158,28 @@ def _options(args: argparse.Namespace, study_per_fcase: int) -> RunOptions:
     )
 
 
+def _errors_only(record: Any) -> bool:
+    """Logging filter: errors and worse pass, warnings and below do not."""
+    import logging
+
+    return bool(record.levelno >= logging.ERROR)
+
+
+def quiet_dask_loggers() -> None:
+    """Keep distributed's client warnings and asyncio's task tracebacks off the terminal.
+
+    A filter, not a level, for ``distributed.client``: importing distributed (later, and
+    only when a cluster is needed) sets its loggers' levels from its configuration, which
+    would undo a level set now.
+    """
+    import logging
+
+    client = logging.getLogger("distributed.client")
+    if _errors_only not in client.filters:
+        client.addFilter(_errors_only)
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run or resume the study (or print the readings table); returns the exit status."""
     from app.simulate.studyfile import load_study
@@ -187,7 +209,6 @@ def run(args: argparse.Namespace) -> int:
         print(text)
         print(f"readings: {opts.out / 'readings.md'}")
         return 0
-    import logging
 
     import pyarrow.parquet as pq
 
@@ -199,8 +220,7 @@ def run(args: argparse.Namespace) -> int:
     # task, which asyncio prints as a traceback when the task is collected, possibly at
     # exit. The case is handled and reported in one line, so neither reaches the terminal.
     # Set here, by the command that owns the terminal, not by the library.
-    logging.getLogger("distributed.client").setLevel(logging.ERROR)
-    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    quiet_dask_loggers()
     rows = []
     for part, study in parts:
         popts = dataclasses.replace(opts, out=opts.out / part) if definition.has_parts else opts
