@@ -626,22 +626,47 @@ def read_and_analyse(
     RecordError
         A record that cannot be read, when it may not be skipped.
     """
+    pairs = _analyse_each(
+        list(records), definitions, skipped, skip_ok, root, models, tune, jobs, keep_attrs=True
+    )
+    return [(rec, an) for rec, an in pairs if rec is not None]
+
+
+def _analyse_each(
+    items: list[RunRecord | str | os.PathLike[str]],
+    definitions: Definitions,
+    skipped: list[tuple[Path, str]] | None,
+    skip_ok: Callable[[Path], bool],
+    root: Path | None,
+    models: Sequence[DetectionModel],
+    tune: bool,
+    jobs: int | None,
+    *,
+    keep_attrs: bool,
+) -> list[tuple[RunRecord | None, RunAnalysis]]:
+    """Each usable item read (a path) and analysed in one worker, unmarked, in order; with
+    ``keep_attrs`` also its record without datasets (else None): what pooling reads."""
     n_values = sweep_values(definitions)
     datasets = (*ANALYSIS_DATASETS, *datasets_for(models))
     grid = n_values if tune else None
-    paths = [Path(item) for item in records]
 
-    def one(path: Path) -> tuple[RunRecord, RunAnalysis] | _Unusable:
-        rec = _read_usable(path, datasets)
+    def one(
+        item: RunRecord | str | os.PathLike[str],
+    ) -> tuple[RunRecord | None, RunAnalysis] | _Unusable:
+        rec = item if isinstance(item, RunRecord) else _read_usable(Path(item), datasets)
         if isinstance(rec, _Unusable):
             return rec
+        why = unusable_reason(rec.attrs, rec.data)
+        if why:
+            return _Unusable(f"{rec.path}: {why}; nothing to analyse")
         an = analyse_record(rec, definitions, n_values, root, models, grid)
-        return RunRecord(path=rec.path, attrs=rec.attrs, data={}), an
+        return (RunRecord(path=rec.path, attrs=rec.attrs, data={}) if keep_attrs else None), an
 
     prepare_kernels(models)
     out = []
-    for path, got in zip(paths, ordered_map(one, paths, jobs), strict=True):
+    for item, got in zip(items, ordered_map(one, items, jobs), strict=True):
         if isinstance(got, _Unusable):
+            path = item.path if isinstance(item, RunRecord) else Path(item)
             _skip_or_raise(path, got, skipped, skip_ok)
             continue
         out.append(got)
@@ -670,29 +695,10 @@ def analyse_records(
     (`app.analysis.parallel.ordered_map`; None: one per CPU for a large set, 1: this
     process); the analyses are the same, in the same order.
     """
-    n_values = sweep_values(definitions)
-    datasets = (*ANALYSIS_DATASETS, *datasets_for(models))
-    grid = n_values if tune else None
-    items = list(records)
-
-    def one(item: RunRecord | str | os.PathLike[str]) -> RunAnalysis | _Unusable:
-        rec = item if isinstance(item, RunRecord) else _read_usable(Path(item), datasets)
-        if isinstance(rec, RunRecord):
-            why = unusable_reason(rec.attrs, rec.data)
-            if why:
-                return _Unusable(f"{rec.path}: {why}; nothing to analyse")
-        if isinstance(rec, _Unusable):
-            return rec
-        return analyse_record(rec, definitions, n_values, root, models, grid)
-
-    prepare_kernels(models)
-    out = []
-    for item, an in zip(items, ordered_map(one, items, jobs), strict=True):
-        if isinstance(an, _Unusable):
-            path = item.path if isinstance(item, RunRecord) else Path(item)
-            _skip_or_raise(path, an, skipped, skip_ok)
-            continue
-        out.append(an)
+    pairs = _analyse_each(
+        list(records), definitions, skipped, skip_ok, root, models, tune, jobs, keep_attrs=False
+    )
+    out = [an for _, an in pairs]
     mark_exclusions(out, definitions)
     mark_blocks(out)
     return out
