@@ -11,7 +11,9 @@ cached on disk beside the loop's module.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
+
+_Loop = TypeVar("_Loop")
 
 __all__ = ["LOOP_METHODS", "choose_loop", "compile_loop"]
 
@@ -29,9 +31,7 @@ def compile_loop(fn: Callable[..., Any]) -> Callable[..., Any] | None:
     return numba.njit(cache=True, fastmath=False, error_model="numpy")(fn)
 
 
-def choose_loop(
-    method: str, compiled: Callable[[], Callable[..., Any] | None]
-) -> Callable[..., Any] | None:
+def choose_loop(method: str, compiled: Callable[[], _Loop | None]) -> _Loop | None:
     """The compiled loop that ``method`` asks for, or None for the numpy version.
 
     Parameters
@@ -40,7 +40,8 @@ def choose_loop(
         ``auto``: the compiled loop where numba is installed; ``compiled``: that loop, or an
         error; ``reference``: the numpy version (None).
     compiled : callable
-        Gives the compiled loop, or None without numba (the caller's cached `compile_loop`).
+        Gives the compiled loop (or a tuple of loops), or None without numba (the caller's
+        cached `compile_loop`).
 
     Raises
     ------

@@ -279,3 +279,50 @@ def test_cli_matrices_reading_needs_the_pade_delay(capsys) -> None:
     # the default reading keeps its numbers
     assert main(["margins", "--tv-scheme", "parameters"]) == 0
     assert "minimum phi_m=9.49 deg at t=39.71 s" in capsys.readouterr().out
+
+
+def _random_loops(n: int, seed: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    Kc = rng.uniform(0.5, 12.0, n) * rng.choice([-1.0, 1.0], n)
+    wb = rng.uniform(0.05, 8.0, n)
+    Kp = rng.uniform(0.05, 8.0, n)
+    tau_L = rng.uniform(0.0, 2.0, n)
+    tau_e = rng.uniform(0.05, 0.4, n)
+    return Kc, wb, Kp, tau_L, tau_e
+
+
+@pytest.mark.parametrize("method", ["reference", "compiled"])
+def test_grid_signs_are_the_logarithms_signs(method: str) -> None:
+    if method == "compiled":
+        pytest.importorskip("numba")
+    from app.pilot.model import _grid_crossings, _log_mag
+
+    Kc, wb, Kp, tau_L, _ = _random_loops(500, 7)
+    w = np.logspace(-3.0, 3.0, 400)
+    # Rows whose |H_OL| is 1 at a grid point to rounding: there the products cannot tell
+    # the sign, and the logarithm's must be taken.
+    for i, j in ((0, 137), (1, 222), (2, 301)):
+        lm = _log_mag(w[j : j + 1], Kc[i], wb[i], Kp[i], tau_L[i], 15.0, 0.15)
+        Kp[i] *= math.exp(-float(lm[0]))
+    lm = _log_mag(w[None, :], Kc[:, None], wb[:, None], Kp[:, None], tau_L[:, None], 15.0, 0.15)
+    assert np.abs(lm[[0, 1, 2], [137, 222, 301]]).max() < 1e-12
+    above = lm > 0.0
+    rows, cols = np.nonzero(above[:, :-1] != above[:, 1:])
+    got_rows, got_cols, got_above = _grid_crossings(w, Kc, wb, Kp, tau_L, 15.0, 0.15, method)
+    np.testing.assert_array_equal(got_rows, rows)
+    np.testing.assert_array_equal(got_cols, cols)
+    np.testing.assert_array_equal(got_above, above[rows, cols])
+    assert rows.size > 500  # a lightly damped NMS: some rows cross three times
+
+
+def test_margins_are_the_same_bits_with_and_without_the_compiled_signs() -> None:
+    pytest.importorskip("numba")
+    from app.pilot.model import open_loop_margins
+
+    Kc, wb, Kp, tau_L, tau_e = _random_loops(2000, 11)
+    for delay in ("exact", "pade2"):
+        a = open_loop_margins(Kc, wb, Kp, tau_L, tau_e, delay=delay, method="compiled")
+        b = open_loop_margins(Kc, wb, Kp, tau_L, tau_e, delay=delay, method="reference")
+        for x, y in zip(a, b, strict=True):
+            assert np.isfinite(x).sum() > 1900
+            np.testing.assert_array_equal(x, y)

@@ -12,12 +12,16 @@ second-order Pade approximation.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.integrate import quad
 
+from app.jit import choose_loop, compile_loop
 from app.seed_tables import NMS_DAMPING, NMS_FREQ_RAD_S, VAR_DYN1, VAR_DYN2
 
 __all__ = [
@@ -365,6 +369,149 @@ def _log_mag(
     return logmag
 
 
+#: Relative distance of ``|H_OL|^2`` from 1 beyond which its products alone give the sign of
+#: ``ln |H_OL|``: their rounding (a dozen operations, ~1e-15) and that of the logs' sum
+#: (~1e-14 on terms of order 10) are far below it.
+_SURE = 1e-9
+
+
+def _log_mag_positive(
+    w: np.ndarray,
+    Kc: np.ndarray,
+    wb: np.ndarray,
+    Kp: np.ndarray,
+    tau_L: np.ndarray,
+    w_nm: float,
+    z_nm: float,
+) -> np.ndarray:
+    """``_log_mag(...) > 0.0`` bit for bit, at a fraction of its cost.
+
+    The crossing search wants only the sign of ``ln |H_OL|``, which is the sign of
+    ``|H_OL|^2 - 1``: products and one division, no logarithm. Where that ratio is within
+    `_SURE` of 1 (or is NaN) the sign is taken from `_log_mag` itself, so the answer is the
+    logarithm's everywhere, and so are the brackets, the crossover and the margin.
+    """
+    w2 = w * w
+    nre = w_nm * w_nm - w2
+    nim = 2.0 * z_nm * w_nm * w
+    gain = Kp * Kc * (w_nm * w_nm)
+    tw = tau_L * w
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = (gain * gain) * (1.0 + tw * tw) / ((nre * nre + nim * nim) * w2 * (w2 + wb * wb))
+    above = ratio > 1.0 + _SURE
+    unsure = ~(above | (ratio < 1.0 - _SURE))
+    if unsure.any():
+        ww, kc, b, kp, tl = (a[unsure] for a in np.broadcast_arrays(w, Kc, wb, Kp, tau_L))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            exact = _log_mag(ww, kc, b, kp, tl, w_nm, z_nm)
+        above[unsure] = exact > 0.0
+    return above
+
+
+def _sign_codes_loop(
+    w: np.ndarray,
+    Kc: np.ndarray,
+    wb: np.ndarray,
+    Kp: np.ndarray,
+    tau_L: np.ndarray,
+    w_nm: float,
+    z_nm: float,
+    sure: float,
+    out: np.ndarray,
+) -> int:
+    """`_log_mag_positive`'s ratio at every (row, grid point), fused: 1 above, 0 below, -1
+    within ``sure`` of 1 or NaN (compiled by numba; its own rounding is inside ``sure``).
+    Returns the number of -1 codes."""
+    wn2 = w_nm * w_nm
+    unsure = 0
+    for i in range(Kc.shape[0]):
+        g = Kp[i] * Kc[i] * wn2
+        g2 = g * g
+        t = tau_L[i]
+        b2 = wb[i] * wb[i]
+        for j in range(w.shape[0]):
+            wj = w[j]
+            w2 = wj * wj
+            nre = wn2 - w2
+            nim = 2.0 * z_nm * w_nm * wj
+            tw = t * wj
+            r = g2 * (1.0 + tw * tw) / ((nre * nre + nim * nim) * w2 * (w2 + b2))
+            if r > 1.0 + sure:
+                out[i, j] = 1
+            elif r < 1.0 - sure:
+                out[i, j] = 0
+            else:
+                out[i, j] = -1
+                unsure += 1
+    return unsure
+
+
+def _sign_changes_loop(codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero(codes[:, :-1] != codes[:, 1:])`` of 0/1 codes (compiled by numba)."""
+    n, m = codes.shape
+    count = 0
+    for i in range(n):
+        for j in range(m - 1):
+            if codes[i, j] != codes[i, j + 1]:
+                count += 1
+    rows = np.empty(count, dtype=np.int64)
+    cols = np.empty(count, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        for j in range(m - 1):
+            if codes[i, j] != codes[i, j + 1]:
+                rows[k] = i
+                cols[k] = j
+                k += 1
+    return rows, cols
+
+
+@cache
+def _compiled_signs() -> tuple[Callable[..., Any], Callable[..., Any]] | None:
+    """`_sign_codes_loop` and `_sign_changes_loop` compiled, or None without numba (once
+    per process)."""
+    codes = compile_loop(_sign_codes_loop)
+    changes = compile_loop(_sign_changes_loop)
+    return None if codes is None or changes is None else (codes, changes)
+
+
+def _grid_crossings(
+    w: np.ndarray,
+    Kc: np.ndarray,
+    wb: np.ndarray,
+    Kp: np.ndarray,
+    tau_L: np.ndarray,
+    w_nm: float,
+    z_nm: float,
+    method: str = "auto",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every cell of the grid ``w`` where ``_log_mag > 0`` changes, per row (1-D parameters).
+
+    Returns ``rows, cols`` (the cell ``w[cols]..w[cols + 1]`` of row ``rows``) and whether
+    ``ln |H_OL| > 0`` at its lower end. The compiled loops write sign codes and their
+    changes without a temporary per operation; the unsure points take the logarithm's sign,
+    so both ways give `_log_mag`'s answer exactly.
+    """
+    loops = choose_loop(method, _compiled_signs)
+    if loops is None:
+        above = _log_mag_positive(
+            w[None, :], Kc[:, None], wb[:, None], Kp[:, None], tau_L[:, None], w_nm, z_nm
+        )
+        rows, cols = np.nonzero(above[:, :-1] != above[:, 1:])
+        return rows, cols, above[rows, cols]
+    signs, changes = loops
+    codes = np.empty((Kc.size, w.size), dtype=np.int8)
+    # contiguous copies: one machine code for every caller (a broadcast row is strided)
+    flat = (np.ascontiguousarray(a, dtype=float) for a in (w, Kc, wb, Kp, tau_L))
+    if signs(*flat, float(w_nm), float(z_nm), _SURE, codes):
+        r, c = np.nonzero(codes < 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            exact = _log_mag(w[c], Kc[r], wb[r], Kp[r], tau_L[r], w_nm, z_nm)
+        codes[r, c] = exact > 0.0
+    rows, cols = changes(codes)
+    return rows, cols, codes[rows, cols] == 1
+
+
 def _log_mag_phase(
     w: np.ndarray,
     Kc: np.ndarray,
@@ -421,6 +568,7 @@ def open_loop_margins(
     iterations: int = 60,
     wrap: bool = False,
     pade: tuple[ArrayLike, ArrayLike] | None = None,
+    method: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Crossover frequency and phase margin of ``H_p H_CE`` for many parameter sets at once.
 
@@ -449,6 +597,10 @@ def open_loop_margins(
         ``(c1, c2)`` of the all-pass ``(c2 s^2 - c1 s + 1) / (c2 s^2 + c1 s + 1)`` used for
         ``delay="pade2"`` instead of ``(tau_e / 2, tau_e^2 / 12)``: the Appendix A pilot
         moves each coefficient on its own sigmoid (``app.pilot.transition``).
+    method : {"auto", "compiled", "reference"}
+        How the grid's signs are found: a numba loop (``auto`` where numba imports) or
+        numpy. Both give the signs of ``ln |H_OL|`` as numpy computes it, so the crossover
+        and margin are the same bits either way (``app.jit``).
 
     Returns
     -------
@@ -470,20 +622,15 @@ def open_loop_margins(
     if grid is None:
         grid = np.logspace(-3.0, 3.0, 400)
     lw = np.log(np.asarray(grid, dtype=float))
-    col = (Kc[:, None], wb[:, None], Kp[:, None], tau_L[:, None], tau_e[:, None])
     if delay not in DELAY_MODELS:
         raise ValueError(f"delay must be one of {DELAY_MODELS}, got {delay!r}")
-    with np.errstate(divide="ignore"):
-        lm = _log_mag(np.exp(lw)[None, :], *col[:4], w_nm, z_nm)
-    above = lm > 0.0
-    rows, cols = np.nonzero(above[:, :-1] != above[:, 1:])
+    rows, cols, lo_above = _grid_crossings(np.exp(lw), Kc, wb, Kp, tau_L, w_nm, z_nm, method)
     wc = np.full(Kc.size, np.nan)
     pm = np.full(Kc.size, np.nan)
     if rows.size == 0:
         return wc.reshape(shape), pm.reshape(shape)
     lo = lw[cols].copy()
     hi = lw[cols + 1].copy()
-    lo_above = above[rows, cols]
     par = (Kc[rows], wb[rows], Kp[rows], tau_L[rows], tau_e[rows])
     cr = (c1[rows], c2[rows])
     for _ in range(iterations):
