@@ -68,6 +68,16 @@ def test_local_cluster_writes_every_output(local_run: Path) -> None:
     assert "67.25" in report and "63.57" in report and "Decisions" in report
 
 
+def test_the_box_plots_a_worker_drew_are_those_drawn_here(local_run: Path) -> None:
+    from app.simulate.outputs import fig9_data, fig9_png
+    from app.simulate.reduce import Sweep
+
+    cases = _read(local_run / "cases.parquet")
+    here = fig9_png(SEED.G_ce, fig9_data(SEED, Sweep(cases, np.asarray(SEED.n_grid))))
+    assert here[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (local_run / "fig9_boxplots.png").read_bytes() == here
+
+
 ENV = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
 
 

@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
             f"computed, {r.chunks_reused} already on disk) in {r.wall_s:.1f} s"
         )
         print(f"{label}report: {popts.out / 'report.md'}")
-        table = pq.read_table(popts.out / "cases.parquet")
+        table = r.cases if r.cases is not None else pq.read_table(popts.out / "cases.parquet")
         cols = {name: table.column(name).to_numpy() for name in table.column_names}
         rows.extend(model_rows(part, study, cols))
     drop = parts[0][1].onset_drop_pct

@@ -202,13 +202,15 @@ def write_onset_tables(out: Path, rows: list[dict[str, Any]], drop: float, title
 
 def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: str) -> None:
     """Accuracy against transition time per model, one panel per part, onsets marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: see app.simulate.outputs.fig9
 
     parts = list(dict.fromkeys(str(r["part"]) for r in rows))
-    fig, axes = plt.subplots(1, len(parts), figsize=(6.5 * len(parts), 4.6), squeeze=False)
+    width = 6.5 * len(parts)
+    fig = Figure(figsize=(width, 4.6))
+    fig.subplots_adjust(
+        left=0.7 / width, right=1.0 - 0.2 / width, bottom=0.12, top=0.92, wspace=0.25
+    )
+    axes = fig.subplots(1, len(parts), squeeze=False)
     for ax, part in zip(axes[0], parts, strict=True):
         mine = [r for r in rows if r["part"] == part]
         for j, m in enumerate(dict.fromkeys(str(r["model"]) for r in mine)):
@@ -218,6 +220,8 @@ def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: st
             (line,) = ax.plot(T, a, "o-", color=f"C{j}", label=f"{m}")
             ax.plot(T, [float(r["accuracy_pct"]) for r in rs], ":", color=f"C{j}", alpha=0.6)
             o = find_onset(T, a, drop)
+            # the label on the side of the onset away from the nearer edge of the axes
+            right = bool(T) and o.transition_s > 0.5 * (min(T) + max(T))
             if o.found:
                 ax.axvline(o.transition_s, color=line.get_color(), ls="--", alpha=0.7)
                 ax.plot([o.transition_s], [o.accuracy_pct], "v", ms=11, color=line.get_color())
@@ -225,23 +229,22 @@ def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: st
                     f"onset {o.transition_s:g} s",
                     (o.transition_s, o.accuracy_pct),
                     textcoords="offset points",
-                    xytext=(4, 8 + 10 * j),
+                    xytext=(-4 if right else 4, 8 + 10 * j),
+                    ha="right" if right else "left",
                     fontsize=8,
                     color=line.get_color(),
                 )
         ax.set_xlabel("transition time T_tr (5 % to 95 %) [s]")
         ax.set_ylabel("accuracy %")
-        ax.set_title(f"{title}: {part}")
+        ax.set_title(f"{title}: {part}" if part else title)
         ax.grid(alpha=0.3)
         ax.legend(
             fontsize=8,
             title=f"solid: model's thresholds; dotted: Table 5; v: onset ({drop:g} pt)",
             title_fontsize=7,
         )
-    fig.tight_layout()
     tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    fig.savefig(tmp, dpi=110, format="png")
     os.replace(tmp, path)
 
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -63,6 +65,15 @@ def _cols(cases: pa.Table) -> dict[str, np.ndarray]:
     return {name: cases.column(name).to_numpy() for name in cases.column_names}
 
 
+def fig9_data(study: Study, sweep: Sweep) -> dict[str, dict[str, np.ndarray]]:
+    """What :func:`fig9` draws: per signal, each f-case's ``G_ce``, best accuracy and its n."""
+    keys = ("G_ce", "accuracy_pct", "trigger_n")
+    return {
+        sig: {k: v for k, v in sweep.fcase_best(sig, study.tn_rule).items() if k in keys}
+        for sig in SIGNALS
+    }
+
+
 def fig9(study: Study, cols: dict[str, np.ndarray], sweep: Sweep | None = None) -> Any:
     """Fig. 9 form: per G_CE, box of the per-f-case best accuracy and of its trigger n.
 
@@ -73,22 +84,29 @@ def fig9(study: Study, cols: dict[str, np.ndarray], sweep: Sweep | None = None) 
     Returns
     -------
     matplotlib.figure.Figure
+        Not registered with pyplot: nothing to close.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    # not sharex: each boxplot sets its own ticks, and shared axes would pile them up
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
     sweep = sweep if sweep is not None else Sweep(cols, np.asarray(study.n_grid))
-    labels = [f"{g:g}" for g in study.G_ce]
-    x = list(range(1, len(study.G_ce) + 1))
+    return fig9_figure(study.G_ce, fig9_data(study, sweep))
+
+
+def fig9_figure(G_ce: tuple[float, ...], best: dict[str, dict[str, np.ndarray]]) -> Any:
+    """:func:`fig9` from :func:`fig9_data` (small arrays: a worker process can draw it)."""
+    # A Figure of its own, not pyplot's (whose import alone took 1 s of the outputs), with
+    # fixed margins in place of tight_layout (one whole extra draw to measure the texts).
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 7))
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.95, wspace=0.2, hspace=0.3)
+    # not sharex: each boxplot sets its own ticks, and shared axes would pile them up
+    axes = fig.subplots(2, 2, squeeze=False)
+    labels = [f"{g:g}" for g in G_ce]
+    x = list(range(1, len(G_ce) + 1))
     for j, sig in enumerate(SIGNALS):
-        b = sweep.fcase_best(sig, study.tn_rule)
+        b = best[sig]
         for i, key in enumerate(("accuracy_pct", "trigger_n")):
             ax = axes[i][j]
-            data = [b[key][(b["G_ce"] == g) & np.isfinite(b[key])] for g in study.G_ce]
+            data = [b[key][(b["G_ce"] == g) & np.isfinite(b[key])] for g in G_ce]
             ax.boxplot(data, tick_labels=labels)
             ax.plot(
                 x,
@@ -96,27 +114,37 @@ def fig9(study: Study, cols: dict[str, np.ndarray], sweep: Sweep | None = None) 
                 "ko",
                 label="mean (ours)",
             )
-            ax.plot(x, [seed_table5(sig, g)[i] for g in study.G_ce], "r^", label="seed Table 5")
+            ax.plot(x, [seed_table5(sig, g)[i] for g in G_ce], "r^", label="seed Table 5")
             ax.set_ylabel("% accuracy" if i == 0 else "trigger value n")
             ax.set_title(f"({'abcd'[2 * i + j]}) {SIGNAL_LABEL[sig]}")
             if i == 1:
                 ax.set_xlabel("G_CE [1/s]")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-    fig.tight_layout()
     return fig
 
 
-def boxplots(
-    study: Study, cols: dict[str, np.ndarray], path: Path, sweep: Sweep | None = None
-) -> None:
-    """Write :func:`fig9` to ``path`` (atomically)."""
-    import matplotlib.pyplot as plt
+def fig9_png(G_ce: tuple[float, ...], best: dict[str, dict[str, np.ndarray]]) -> bytes:
+    """:func:`fig9_figure` as PNG bytes: a worker draws it and the client writes the file
+    (the worker may be on another machine)."""
+    buf = io.BytesIO()
+    fig9_figure(G_ce, best).savefig(buf, dpi=110, format="png")
+    return buf.getvalue()
 
-    fig = fig9(study, cols, sweep)
+
+def boxplots(
+    study: Study,
+    cols: dict[str, np.ndarray],
+    path: Path,
+    sweep: Sweep | None = None,
+    png: bytes | None = None,
+) -> None:
+    """Write :func:`fig9` to ``path`` (atomically); ``png``: the figure already drawn."""
+    if png is None:
+        sweep = sweep if sweep is not None else Sweep(cols, np.asarray(study.n_grid))
+        png = fig9_png(study.G_ce, fig9_data(study, sweep))
     tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    tmp.write_bytes(png)
     os.replace(tmp, path)
 
 
@@ -132,21 +160,35 @@ def write_outputs(
     *,
     wall_s: float,
     chunks_computed: int,
+    draw: Callable[..., Callable[[], bytes]] | None = None,
 ) -> None:
-    """Write table5.csv, best_n.csv, fig9_boxplots.png and report.md into ``opts.out``."""
+    """Write table5.csv, best_n.csv, fig9_boxplots.png and report.md into ``opts.out``.
+
+    ``draw(fig9_png, G_ce, data)``: start drawing the figure elsewhere (a Dask worker) and
+    give a function that waits for its PNG bytes, so that it is drawn while this process
+    makes the tables and the report. Without it, or if that fails, it is drawn here.
+    """
     out = opts.out
     cols = _cols(cases)
     sweep = Sweep(cols, np.asarray(study.n_grid))
+    data = fig9_data(study, sweep)
+    pending = draw(fig9_png, study.G_ce, data) if draw is not None else None
     t5 = sweep.table5(study.tn_rule, study.G_ce)
     bn = sweep.best_n(study.tn_rule, study.G_ce)
     _write_csv(out / "table5.csv", t5, ["signal", "G_ce", "accuracy_pct", "trigger_n"])
     _write_csv(out / "best_n.csv", bn, ["signal", "G_ce", "n", "accuracy_pct"])
-    boxplots(study, cols, out / "fig9_boxplots.png", sweep)
     fc = {name: fcases.column(name).to_numpy() for name in fcases.column_names}
     lines = _report(study, opts, cols, sweep, fc, t5, bn, wall_s, chunks_computed)
     tmp = out / "report.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")
     os.replace(tmp, out / "report.md")
+    png = None
+    if pending is not None:
+        try:
+            png = pending()
+        except Exception:  # a lost worker, a timeout: the figure is drawn here instead
+            png = None
+    boxplots(study, cols, out / "fig9_boxplots.png", png=png or fig9_png(study.G_ce, data))
 
 
 def _report(

@@ -24,14 +24,15 @@ resume. The output folder is locked for the run (:mod:`app.simulate.lock`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -93,13 +94,15 @@ class RunOptions:
 
 @dataclass(frozen=True)
 class RunResult:
-    """What a run did: chunks computed now / found on disk, wall time [s]."""
+    """What a run did: chunks computed now / found on disk, wall time [s] of the stages, and
+    the cases (``cases.parquet`` as written; None only where a caller builds one by hand)."""
 
     n_cases: int
     chunks_total: int
     chunks_computed: int
     chunks_reused: int
     wall_s: float
+    cases: pa.Table | None = field(default=None, compare=False, repr=False)
 
 
 def plan_chunks(study: Study, case_ids: np.ndarray, chunk_size: int) -> list[np.ndarray]:
@@ -491,12 +494,34 @@ def _run_locked(
     todo = [c for c in chunks if not (chunk_dir / _chunk_name(c)).exists()]
     fcase_ids = sorted({int(i) for i in np.unique(ids // study.per_fcase)})
     ftable = _existing_fdomain(opts, fcase_ids)
-    if todo or ftable is None:
-        with _client(opts) as client:
+    with ExitStack() as stack:
+        client = stack.enter_context(_client(opts)) if todo or ftable is None else None
+        if client is not None:
             if ftable is None:
                 done = len(chunks) - len(todo)
                 ftable = _fdomain_stage(client, study, fcase_ids, opts, len(chunks), done)
             _tdomain_stage(client, study, opts, chunks, todo, ftable, on_chunk)
+        assert ftable is not None
+        cases, wall = _join_and_report(study, opts, chunks, ftable, len(todo), t0, client)
+    return RunResult(ids.size, len(chunks), len(todo), len(chunks) - len(todo), wall, cases)
+
+
+def _join_and_report(
+    study: Study,
+    opts: RunOptions,
+    chunks: list[np.ndarray],
+    ftable: pa.Table,
+    computed: int,
+    t0: float,
+    client: Any | None,
+) -> tuple[pa.Table, float]:
+    """cases.parquet from the chunk files, the runs.jsonl entry and every output; the
+    study's cases and the wall time of the stages.
+
+    With a client, a worker draws the Fig. 9 box plots while this process makes the tables:
+    after the stages the workers are idle.
+    """
+    chunk_dir = opts.out / "chunks"
     # one dataset scan reads the chunk files on pyarrow's threads: half the time of one
     # read_table per file (300 files: 0.8 against 1.6 s)
     import pyarrow.dataset as pds
@@ -509,8 +534,8 @@ def _run_locked(
     wall = time.perf_counter() - t0
     entry = {
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "cases": int(ids.size),
-        "chunks_computed": len(todo),
+        "cases": int(sum(c.size for c in chunks)),
+        "chunks_computed": computed,
         "wall_s": round(wall, 2),
         "scheduler": opts.scheduler,
         "workers": opts.workers,
@@ -518,5 +543,14 @@ def _run_locked(
     }
     with (opts.out / "runs.jsonl").open("a") as fh:
         fh.write(json.dumps(entry) + "\n")
-    write_outputs(study, opts, cases, ftable, wall_s=wall, chunks_computed=len(todo))
-    return RunResult(ids.size, len(chunks), len(todo), len(chunks) - len(todo), wall)
+    draw = None if client is None else functools.partial(_submit, client, opts.worker_timeout)
+    write_outputs(study, opts, cases, ftable, wall_s=wall, chunks_computed=computed, draw=draw)
+    return cases, wall
+
+
+def _submit(
+    client: Any, timeout: float, fn: Callable[..., bytes], *args: Any
+) -> Callable[[], bytes]:
+    """``fn(*args)`` started on a worker; the function that waits for its result."""
+    fut = client.submit(fn, *args, pure=False)
+    return lambda: cast(bytes, fut.result(timeout=timeout))
