@@ -14,7 +14,6 @@ the accuracy at the model's own thresholds), ``onset.csv`` and ``onset.md``, and
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from collections.abc import Sequence
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from app.simulate.outputs import write_csv
 
 __all__ = [
     "Onset",
@@ -105,16 +106,6 @@ def _fmt(x: Any, nd: int = 2) -> str:
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()})
-    os.replace(tmp, path)
-
-
 def onset_rows(rows: list[dict[str, Any]], drop: float) -> list[dict[str, Any]]:
     """One onset row per (part, model, measure) of ``table5_models`` rows."""
     out: list[dict[str, Any]] = []
@@ -144,7 +135,7 @@ def write_onset_tables(out: Path, rows: list[dict[str, Any]], drop: float, title
     str
         The markdown of ``onset.md``.
     """
-    _write_csv(
+    write_csv(
         out / "table5_models.csv",
         rows,
         [
@@ -159,7 +150,7 @@ def write_onset_tables(out: Path, rows: list[dict[str, Any]], drop: float, title
         ],
     )
     on = onset_rows(rows, drop)
-    _write_csv(out / "onset.csv", on, list(on[0]) if on else ["part", "model"])
+    write_csv(out / "onset.csv", on, list(on[0]) if on else ["part", "model"])
     L = [f"# {title}: accuracy against transition time, per model", ""]
     L.append(
         f"Onset: the first transition time whose accuracy is at least {drop:g} points below "

@@ -20,7 +20,7 @@ from app.simulate.study import TN_RULES, Study
 if TYPE_CHECKING:
     from app.simulate.runner import RunOptions
 
-__all__ = ["SEED_BEST_N", "SEED_TABLE5", "write_outputs"]
+__all__ = ["SEED_BEST_N", "SEED_TABLE5", "write_csv", "write_outputs"]
 
 #: Seed Table 5: (accuracy %, mean trigger n) per G_CE 0.5, 2.94, 5.88, 50, 100.
 SEED_TABLE5: dict[str, list[tuple[float, float]]] = {
@@ -51,7 +51,9 @@ def seed_best_n(signal: str, g: float) -> tuple[float, float]:
 SIGNAL_LABEL = {"e": "e(t)", "de": "de/dt"}
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
+    """``rows`` as CSV with the columns ``fields`` (floats to 4 decimals), written atomically
+    (a temporary file renamed over ``path``)."""
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
@@ -175,8 +177,8 @@ def write_outputs(
     pending = draw(fig9_png, study.G_ce, data) if draw is not None else None
     t5 = sweep.table5(study.tn_rule, study.G_ce)
     bn = sweep.best_n(study.tn_rule, study.G_ce)
-    _write_csv(out / "table5.csv", t5, ["signal", "G_ce", "accuracy_pct", "trigger_n"])
-    _write_csv(out / "best_n.csv", bn, ["signal", "G_ce", "n", "accuracy_pct"])
+    write_csv(out / "table5.csv", t5, ["signal", "G_ce", "accuracy_pct", "trigger_n"])
+    write_csv(out / "best_n.csv", bn, ["signal", "G_ce", "n", "accuracy_pct"])
     fc = {name: fcases.column(name).to_numpy() for name in fcases.column_names}
     lines = _report(study, opts, cols, sweep, fc, t5, bn, wall_s, chunks_computed)
     tmp = out / "report.md.tmp"
