@@ -211,9 +211,9 @@ def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: st
             (line,) = ax.plot(T, a, "o-", color=f"C{j}", label=f"{m}")
             ax.plot(T, [float(r["accuracy_pct"]) for r in rs], ":", color=f"C{j}", alpha=0.6)
             o = find_onset(T, a, drop)
-            # the label on the side of the onset away from the nearer edge of the axes
-            right = bool(T) and o.transition_s > 0.5 * (min(T) + max(T))
             if o.found:
+                # the label on the side of the onset away from the nearer edge of the axes
+                right = o.transition_s > 0.5 * (min(T) + max(T))
                 ax.axvline(o.transition_s, color=line.get_color(), ls="--", alpha=0.7)
                 ax.plot([o.transition_s], [o.accuracy_pct], "v", ms=11, color=line.get_color())
                 ax.annotate(
