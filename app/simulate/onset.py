@@ -196,10 +196,11 @@ def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: st
     from matplotlib.figure import Figure  # not pyplot: see app.simulate.outputs.fig9
 
     parts = list(dict.fromkeys(str(r["part"]) for r in rows))
-    width = 6.5 * len(parts)
-    fig = Figure(figsize=(width, 4.6))
+    width, height = 6.5 * len(parts), 5.2
+    fig = Figure(figsize=(width, height))
+    # the legend below the panels, where it covers no line and no onset label
     fig.subplots_adjust(
-        left=0.7 / width, right=1.0 - 0.2 / width, bottom=0.12, top=0.92, wspace=0.25
+        left=0.7 / width, right=1.0 - 0.2 / width, bottom=1.2 / height, top=0.92, wspace=0.25
     )
     axes = fig.subplots(1, len(parts), squeeze=False)
     for ax, part in zip(axes[0], parts, strict=True):
@@ -229,7 +230,16 @@ def plot_accuracy(path: Path, rows: list[dict[str, Any]], drop: float, title: st
         ax.set_ylabel("accuracy %")
         ax.set_title(f"{title}: {part}" if part else title)
         ax.grid(alpha=0.3)
-        ax.legend(
+    handles: dict[str, Any] = {}
+    for ax in axes[0]:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, h)
+    if handles:
+        fig.legend(
+            list(handles.values()),
+            list(handles),
+            loc="lower center",
+            ncols=min(len(handles), 8),
             fontsize=8,
             title=f"solid: model's thresholds; dotted: Table 5; v: onset ({drop:g} pt)",
             title_fontsize=7,
