@@ -344,6 +344,16 @@ def remnant_gain_for_vaf(
     return math.sqrt(rest * sigma_uft2 / denom)
 
 
+def _nms_parts(
+    w: np.ndarray, w_nm: float, z_nm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``w^2`` and the real and imaginary parts of the neuromuscular denominator
+    ``w_nm^2 - w^2 + j 2 z_nm w_nm w`` (the same operations wherever they are needed, so the
+    magnitude, its sign test and the phase see the same bits)."""
+    w2 = w * w
+    return w2, w_nm * w_nm - w2, 2.0 * z_nm * w_nm * w
+
+
 def _log_mag(
     w: np.ndarray,
     Kc: np.ndarray,
@@ -355,9 +365,7 @@ def _log_mag(
 ) -> np.ndarray:
     """``ln |H_OL|`` alone: what the crossing search and its bisection need (the phase, two
     thirds of the cost, is wanted only at the crossover)."""
-    w2 = w * w
-    nre = w_nm * w_nm - w2
-    nim = 2.0 * z_nm * w_nm * w
+    w2, nre, nim = _nms_parts(w, w_nm, z_nm)
     logmag: np.ndarray = (
         np.log(np.abs(Kp * Kc))
         + 0.5 * np.log1p((tau_L * w) ** 2)
@@ -391,9 +399,7 @@ def _log_mag_positive(
     `_SURE` of 1 (or is NaN) the sign is taken from `_log_mag` itself, so the answer is the
     logarithm's everywhere, and so are the brackets, the crossover and the margin.
     """
-    w2 = w * w
-    nre = w_nm * w_nm - w2
-    nim = 2.0 * z_nm * w_nm * w
+    w2, nre, nim = _nms_parts(w, w_nm, z_nm)
     gain = Kp * Kc * (w_nm * w_nm)
     tw = tau_L * w
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -531,9 +537,7 @@ def _log_mag_phase(
     for ``delay="pade2"``; by default ``tau_e / 2`` and ``tau_e^2 / 12``.
     """
     logmag = _log_mag(w, Kc, wb, Kp, tau_L, w_nm, z_nm)
-    w2 = w * w
-    nre = w_nm * w_nm - w2
-    nim = 2.0 * z_nm * w_nm * w
+    w2, nre, nim = _nms_parts(w, w_nm, z_nm)
     x = w * tau_e
     if delay == "exact":
         delay_phase = -x
