@@ -226,6 +226,22 @@ def test_shipped_studies_load_by_name_and_by_path() -> None:
         load_study("nosuch")
 
 
+def test_a_shipped_file_name_works_from_any_folder_unless_a_file_of_that_name_is_there(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    rates = load_study("rates.yaml")
+    assert rates.parts == load_study("rates").parts
+    assert rates.source == str(shipped_studies()["rates"])
+    (tmp_path / "rates.yaml").write_text(
+        (ROOT / "app/simulate/studies/dyn21.yaml").read_text(), encoding="utf-8"
+    )
+    local = load_study("rates.yaml")
+    assert local.source == "rates.yaml" and local.parts == load_study("dyn21").parts
+    with pytest.raises(ConfigError, match=r"nosuch\.yaml: no such file"):
+        load_study("nosuch.yaml")
+
+
 def test_a_part_error_names_the_part(tmp_path: Path) -> None:
     f = tmp_path / "p.yaml"
     f.write_text("G: [1.0]\nparts:\n  a: {dM: [500.0]}\n")

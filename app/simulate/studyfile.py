@@ -374,6 +374,10 @@ def load_study(arg: str) -> StudyDefinition:
         path = shipped[arg]
     else:
         path = Path(arg)
+        if not path.exists() and path.parent == Path(".") and path.stem in shipped:
+            # the issue's and the docs' `--study rates.yaml` from any folder: a file of that
+            # name in the working folder still comes first
+            path = shipped[path.stem]
     source = str(path)
     data = read_yaml_mapping(path, "a study file")
     spec = _validate(data, source)
