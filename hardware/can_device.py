@@ -486,6 +486,8 @@ class CanRoutedDevice(InputDevice):
 
     def rehearse(self) -> None:
         self.device.rehearse()
+        if self._design is not None:
+            self._design.rehearse()
 
     def warm(self) -> None:
         self.device.warm()
@@ -507,6 +509,7 @@ class _SendDesign(Protocol):
     def stop(self) -> None: ...
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None: ...
     def warm(self) -> None: ...
+    def rehearse(self) -> None: ...
     def take_faults(self) -> list[Fault]: ...
 
 
@@ -549,6 +552,9 @@ class _ThreadSend:
 
     def warm(self) -> None:
         pass
+
+    def rehearse(self) -> None:
+        pass  # ``inner`` is stepped in the tick: nothing to read ahead of it
 
     def take_faults(self) -> list[Fault]:
         return []
@@ -595,6 +601,9 @@ class _ProcessSend:
         self._warms += 1
         if self._warms % 32 == 0:  # a system call: now and then, and never in the tick
             proc.check()
+
+    def rehearse(self) -> None:
+        self.process.rows.peek()
 
     def take_faults(self) -> list[Fault]:
         return self.process.take_faults()

@@ -120,11 +120,12 @@ class InputDevice(ABC):
         """
 
     def rehearse(self) -> None:  # noqa: B027 - optional hook
-        """Read what the next :meth:`latest` will read, and keep nothing.
+        """Read what the next :meth:`latest` (and the tick's other calls) will read, and
+        keep nothing.
 
-        The loop calls this over and over while it spins for a deadline, so that the read
-        after the deadline runs on a warm interpreter. Stricter than :meth:`warm`: no input
-        consumed or stamped, nothing counted, no system call.
+        The loop calls this over and over while it spins for a deadline, so that the reads
+        after the deadline run on a warm interpreter. Stricter than :meth:`warm`: no input
+        consumed or stamped, nothing counted, nothing written or sent, no system call.
         """
 
     def __enter__(self) -> InputDevice:

@@ -282,9 +282,11 @@ class ReceiverProcess:
         return self._sample
 
     def peek(self) -> None:
-        """Read the shared sample and keep nothing (a torn read is not counted): the
-        loop's rehearsal of :meth:`sample` while it spins for a deadline."""
+        """Read the shared sample and the event count, and keep nothing (a torn read is
+        not counted): the loop's rehearsal of :meth:`sample` and of the drains while it
+        spins for a deadline."""
         self._shared.read()
+        _ = self._ctl[_EVENTS] - self._seen
 
     def warm(self) -> None:
         """Read the shared block once (the next :meth:`sample` then runs on warm caches).

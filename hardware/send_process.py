@@ -80,6 +80,16 @@ class DisplayRows:
         self._ns[i] = now_ns
         ring.publish(k)
 
+    def peek(self) -> None:
+        """Read the words the next :meth:`push` writes, and write nothing: the loop's
+        rehearsal of it while it spins for a deadline (the slot may still hold a row the
+        reader has not copied, so it is not written ahead)."""
+        ring = self.ring
+        i = ring.slot(ring.count)
+        j = 3 * i
+        values = self._values
+        _ = (values[j], values[j + 1], values[j + 2], self._ns[i])
+
 
 class _Follower:
     """In the sender process: steps ``inner`` through every new display row, then sets the

@@ -95,3 +95,41 @@ def test_a_ring_reader_gets_every_row_once_and_is_told_when_lapped() -> None:
         reader.pending()
     assert info.value.behind == 5
     assert reader.skip_lapped() == 1 and list(reader.pending()) == [4, 5, 6, 7]
+
+
+def test_the_display_rows_rehearsal_reads_the_next_slot_and_writes_nothing() -> None:
+    """The loop rehearses its hand-over while it spins: the slot it will write next may
+    still hold a row the sender process has not copied, so peeking must leave it alone."""
+    from hardware.send_process import DisplayRows
+
+    rows = DisplayRows(mp.get_context("spawn"), n=4)
+    for k in range(6):  # the ring has wrapped: the next slot holds row 2
+        rows.push(0.01 * k, 1.0 + k, 2.0 + k, 1_000 + k)
+    before = (list(rows.values), list(rows.ns), rows.ring.count)
+    for _ in range(3):
+        rows.peek()
+    assert (list(rows.values), list(rows.ns), rows.ring.count) == before
+    assert rows.ring.count == 6 and rows.ring.slot(6) == 2
+    assert list(rows.values[6:9]) == [0.02, 3.0, 4.0] and rows.ns[2] == 1_002
+    rows.push(0.06, 7.0, 8.0, 1_006)  # the push after the rehearsals is the one that writes it
+    assert list(rows.values[6:9]) == [0.06, 7.0, 8.0] and rows.ring.count == 7
+
+
+def test_the_receive_process_rehearsal_takes_no_sample_and_counts_no_torn_read() -> None:
+    from hardware.device import NO_SAMPLE
+
+    proc = ReceiverProcess.__new__(ReceiverProcess)  # the owner's read path, no child needed
+    ctx = mp.get_context("spawn")
+    proc._shared = Seqlock.allocate(ctx, 2, 3, tries=8)
+    proc._ctl = ctx.RawArray("q", 3)
+    proc._seen = 0
+    proc.torn_reads = 0
+    proc._sample = NO_SAMPLE
+    proc._shared.write((1_000, 1), (3.0, 1.0, 0.5))
+    proc.peek()
+    assert proc._sample is NO_SAMPLE and proc.torn_reads == 0
+    proc._shared.begin_write()  # a writer half-way: a rehearsal is no read that failed
+    proc.peek()
+    assert proc.torn_reads == 0
+    proc._shared.end_write()
+    assert proc.sample().seq == 1

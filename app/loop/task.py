@@ -174,14 +174,17 @@ class TrackingTask:
         self._events(deadline_ns)
 
     def rehearse(self) -> None:
-        """The prepared tick's arithmetic on the input it holds, written nowhere.
+        """The prepared tick's work on the input it holds, kept nowhere.
 
         The clock calls this over and over while it spins for the deadline
         (:class:`~app.loop.clock.MonotonicClock`, ``rehearse_stop_ns``): what runs after a
         spin that ran Python code runs at about twice the speed of what runs after a
-        plain clock-reading spin on a virtual machine. It reads the tick's state, the row's
-        columns and the CE, and changes none of them; of the input device it asks only
-        :meth:`~hardware.device.InputDevice.rehearse`, which takes no input.
+        plain clock-reading spin on a virtual machine, and the code and words the spin
+        touched are in the caches for the tick. It reads the tick's state and the CE and
+        changes neither. It writes the row's columns into the row's slot, which is not
+        published until :meth:`finish_tick` and which the tick writes again. Of the input
+        device it asks only :meth:`~hardware.device.InputDevice.rehearse`, which takes no
+        input and sends nothing.
         """
         prepared = self._prepared
         if prepared is None:
@@ -193,8 +196,35 @@ class TrackingTask:
         lim = self.spec.max_deflection_deg
         if u > lim or u < -lim:
             u = lim if u > lim else -lim
+        y = self.ce.y
         i = self.ring.slot(k)
-        _ = (ft - self.ce.y, self._after[0][i], self.ce.peek(coeffs, u))  # read, never kept
+        # the row's slot is not published until finish_tick (prepare writes it too), so the
+        # rehearsal may write it: the tick writes every one of these columns again
+        (
+            col_u,
+            col_y,
+            col_e,
+            col_button,
+            col_wake,
+            col_missed,
+            col_seq,
+            col_valid,
+            col_recv,
+            col_age,
+            col_angle,
+        ) = self._after
+        col_u[i] = u
+        col_y[i] = y
+        col_e[i] = ft - y
+        col_button[i] = self.button
+        col_wake[i] = sample.recv_ns
+        col_missed[i] = False
+        col_seq[i] = sample.seq
+        col_valid[i] = sample.valid
+        col_recv[i] = sample.recv_ns
+        col_age[i] = math.nan
+        col_angle[i] = sample.angle_deg
+        _ = self.ce.peek(coeffs, u)  # computed, never kept
 
     def tick(self, tick: Tick, now_ns: int | None = None) -> None:
         """Do tick ``tick.index``: read input, compute, write the row (work time excluded)."""
