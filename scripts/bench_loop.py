@@ -414,6 +414,7 @@ def _realtime_run(settings: dict[str, object], rate: int, seconds: float):
         LabConfig, None, {"screen.mode": "offscreen", "loop.rate_hz": rate, **settings}
     )
     load0 = os.getloadavg()[0]
+    steal0 = _steal_ms()
     with tempfile.TemporaryDirectory() as d, open_presenter(lab, "compensatory") as presenter:
         res = execute_run(
             RunPlan("compensatory", 2.94, 1, 2.0, seed=1),
@@ -424,7 +425,18 @@ def _realtime_run(settings: dict[str, object], rate: int, seconds: float):
             presenter,
         )
     assert res.timing is not None and res.frame_summary, "the display did not run"
-    return res, (load0 + os.getloadavg()[0]) / 2
+    return res, (load0 + os.getloadavg()[0]) / 2, _steal_ms() - steal0
+
+
+def _steal_ms() -> float:
+    """CPU time the hypervisor gave to others while this guest wanted it, all CPUs (ms;
+    /proc/stat's steal, counted in 10 ms ticks): a late wake-up beside steal time is the
+    host's, not the guest scheduler's."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def _realtime_run_retried(settings: dict[str, object], rate: int, seconds: float):
@@ -485,17 +497,18 @@ def part_realtime(
     }
     print(
         f"{'rate':>5} {'configuration':<27} {'late p50':>9} {'p99':>8} {'max':>9} "
-        f"{'work p50':>9} {'p99':>7} {'missed':>6} {'dropped':>7} {'p99/plain':>9} {'load':>5}"
+        f"{'work p50':>9} {'p99':>7} {'missed':>6} {'dropped':>7} {'p99/plain':>9} {'load':>5} "
+        f"{'steal':>6}"
     )
     for (rate, name), runs in table.items():
         plain = table[(rate, PLAIN)]
-        for (res, ld), (pres, _pl) in zip(runs, plain, strict=True):
+        for (res, ld, steal), (pres, _pl, _ps) in zip(runs, plain, strict=True):
             st = res.timing
             ratio = st.lateness_p99_us / max(pres.timing.lateness_p99_us, 1e-3)
             print(
                 f"{rate:5d} {name:<27} {st.lateness_median_us:9.1f} {st.lateness_p99_us:8.1f} "
                 f"{st.lateness_max_us:9.1f} {st.work_median_us:9.1f} {st.work_p99_us:7.1f} "
-                f"{st.missed:6d} {res.dropped_frames:7d} {ratio:9.2f} {ld:5.2f}"
+                f"{st.missed:6d} {res.dropped_frames:7d} {ratio:9.2f} {ld:5.2f} {steal:6.0f}"
             )
         rt = runs[0][0].realtime
         print(f"      {'':<27} wait: {rt.get('wait_design', '?')}")
@@ -503,7 +516,10 @@ def part_realtime(
             f"      {'':<27} slice: {rt.get('slice', '?')}; timer slack: "
             f"{rt.get('timerslack_ns', '?')}; autogroup: {rt.get('autogroup', '?')}"
         )
-    print("(us; p99/plain: lateness p99 against the plain time.sleep loop of the same round)")
+    print(
+        "(us; p99/plain: lateness p99 against the plain time.sleep loop of the same round; "
+        "steal: ms of CPU time the hypervisor took from this guest during the run, all CPUs)"
+    )
     if rounds > 1:
         _summary(table, rounds)
     _goals(table, allowed)
@@ -519,7 +535,7 @@ def _ratios(table: dict[tuple[int, str], list], rate: int, name: str) -> list[fl
     """Lateness p99 over the plain loop's, round by round."""
     return [
         r.timing.lateness_p99_us / max(p.timing.lateness_p99_us, 1e-3)
-        for (r, _a), (p, _b) in zip(table[(rate, name)], table[(rate, PLAIN)], strict=True)
+        for (r, _a, _s), (p, _b, _t) in zip(table[(rate, name)], table[(rate, PLAIN)], strict=True)
     ]
 
 
@@ -529,28 +545,33 @@ def _summary(table: dict[tuple[int, str], list], rounds: int) -> None:
     print(
         f"{'rate':>5} {'configuration':<27} {'late p50':>9} {'p99':>8} {'max':>9} "
         f"{'work p50':>9} {'p99':>7} {'missed':>6} {'dropped':>7} {'p99/plain':>9} "
-        f"{'(min-max)':>11} {'load':>11}"
+        f"{'(min-max)':>11} {'load':>11} {'steal':>9}"
     )
     for (rate, name), runs in table.items():
 
         def med(attr: str, runs: list = runs) -> float:
-            return float(np.median([getattr(r.timing, attr) for r, _ld in runs]))
+            return float(np.median([getattr(r.timing, attr) for r, _ld, _s in runs]))
 
         ratios = _ratios(table, rate, name)
-        loads = [ld for _r, ld in runs]
+        loads = [ld for _r, ld, _s in runs]
+        steals = [st for _r, _ld, st in runs]
         print(
             f"{rate:5d} {name:<27} {med('lateness_median_us'):9.1f} {med('lateness_p99_us'):8.1f} "
             f"{med('lateness_max_us'):9.1f} {med('work_median_us'):9.1f} {med('work_p99_us'):7.1f} "
-            f"{med('missed'):6.0f} {np.median([r.dropped_frames for r, _ld in runs]):7.0f} "
+            f"{med('missed'):6.0f} {np.median([r.dropped_frames for r, _ld, _s in runs]):7.0f} "
             f"{np.median(ratios):9.2f} {f'{min(ratios):.2f}-{max(ratios):.2f}':>11} "
-            f"{f'{min(loads):.1f}-{max(loads):.1f}':>11}"
+            f"{f'{min(loads):.1f}-{max(loads):.1f}':>11} "
+            f"{f'{min(steals):.0f}-{max(steals):.0f}':>9}"
         )
-    print("(us; missed, dropped: medians per run; load: the range of the runs' load averages)")
+    print(
+        "(us; missed, dropped: medians per run; load, steal: the range of the runs' load "
+        "averages and steal times, ms)"
+    )
 
 
 def _goals(table: dict[tuple[int, str], list], allowed: bool) -> None:
     def worst(rate: int, name: str, attr: str) -> float:
-        return max(getattr(r.timing, attr) for r, _ld in table[(rate, name)])
+        return max(getattr(r.timing, attr) for r, _ld, _s in table[(rate, name)])
 
     default = "default (sched_fifo auto)"
     checks: list[tuple[str, float, float]] = []
