@@ -414,7 +414,6 @@ def _realtime_run(settings: dict[str, object], rate: int, seconds: float):
         LabConfig, None, {"screen.mode": "offscreen", "loop.rate_hz": rate, **settings}
     )
     load0 = os.getloadavg()[0]
-    steal0 = _steal_ms()
     with tempfile.TemporaryDirectory() as d, open_presenter(lab, "compensatory") as presenter:
         res = execute_run(
             RunPlan("compensatory", 2.94, 1, 2.0, seed=1),
@@ -425,18 +424,8 @@ def _realtime_run(settings: dict[str, object], rate: int, seconds: float):
             presenter,
         )
     assert res.timing is not None and res.frame_summary, "the display did not run"
-    return res, (load0 + os.getloadavg()[0]) / 2, _steal_ms() - steal0
-
-
-def _steal_ms() -> float:
-    """CPU time the hypervisor gave to others while this guest wanted it, all CPUs (ms;
-    /proc/stat's steal, counted in 10 ms ticks): a late wake-up beside steal time is the
-    host's, not the guest scheduler's."""
-    try:
-        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return float("nan")
+    # the record's steal_ms: what the hypervisor took from this machine during the run
+    return res, (load0 + os.getloadavg()[0]) / 2, res.steal_ms
 
 
 def _realtime_run_retried(settings: dict[str, object], rate: int, seconds: float):

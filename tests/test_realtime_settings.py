@@ -14,6 +14,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,3 +117,22 @@ def test_under_fifo_the_session_stays() -> None:
     if report["policy"] != "SCHED_FIFO":
         pytest.skip(f"the kernel refused SCHED_FIFO: {report['sched_fifo']}")
     assert report["autogroup"] == "not needed (SCHED_FIFO)" and out["sid"] == out["sid0"]
+
+
+def test_steal_time_is_read_from_the_kernels_cpu_line(tmp_path: Path) -> None:
+    from app.loop.rt_settings import steal_ms
+
+    stat = tmp_path / "stat"
+    # user nice system idle iowait irq softirq steal guest guest_nice (clock ticks)
+    stat.write_text(
+        "cpu  1297850 6600 76109 366394 2034 0 2246 4189 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n"
+    )
+    assert steal_ms(stat) == pytest.approx(4189 * 1000.0 / os.sysconf("SC_CLK_TCK"))
+    stat.write_text("cpu  1 2 3 4\n")  # a kernel too old to count steal time
+    assert np.isnan(steal_ms(stat))
+    stat.write_text("intr 5 6 7 8 9 10 11 12 13\n")  # not the cpu line
+    assert np.isnan(steal_ms(stat))
+    assert np.isnan(steal_ms(tmp_path / "missing"))
+    if Path("/proc/stat").exists():  # this machine's own: a count that never goes back
+        first = steal_ms()
+        assert first >= 0 and steal_ms() >= first

@@ -74,6 +74,12 @@ def test_fast_run_writes_exactly_one_record_with_the_layout(tmp_path: Path) -> N
     m = t >= 0
     assert a["rmse_deg"] == pytest.approx(float(np.sqrt(np.mean(rec["e"][m] ** 2))), rel=1e-9)
     assert "experiment:" in a["config_yaml"] and "lab:" in a["config_yaml"]
+    # the hypervisor's share of the run: a whole number of /proc/stat clock ticks, or unknown
+    tick_ms = 1000.0 / os.sysconf("SC_CLK_TCK")
+    steal = float(a["steal_ms"])
+    assert np.isnan(steal) or (
+        steal >= 0 and (steal / tick_ms) == pytest.approx(round(steal / tick_ms))
+    )
 
 
 def test_same_seed_same_record_different_seed_different(tmp_path: Path) -> None:

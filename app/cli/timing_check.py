@@ -94,6 +94,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  frames      {res.frame_summary}")
         n_frames = len(rec["frames/flip_ns"])
         dropped_pct = 100.0 * res.dropped_frames / max(n_frames, 1)
+    if res.steal_ms == res.steal_ms:  # NaN: the kernel does not say
+        print(
+            f"  host steal  {res.steal_ms:.0f} ms of CPU time taken by the hypervisor during the "
+            "run (0 on a machine of its own; see docs/realtime.md)"
+        )
     print("  real-time settings: " + ", ".join(f"{k} {v}" for k, v in res.realtime.items()))
     faults = [f for f in res.faults if f[1] != "recovered"]
     for t, kind, detail in res.faults:

@@ -29,6 +29,7 @@ __all__ = [
     "fifo_permission",
     "keep_off",
     "main_priority",
+    "steal_ms",
 ]
 
 #: what a run without real-time priority says, once, on the terminal and in the record
@@ -454,3 +455,21 @@ def fifo_active() -> bool:
         return os.sched_getscheduler(0) == os.SCHED_FIFO
     except (OSError, AttributeError):
         return False
+
+
+def steal_ms(stat: Path = Path("/proc/stat")) -> float:
+    """CPU time the hypervisor ran something else while this machine wanted its CPUs (ms,
+    all CPUs, since boot; NaN where the kernel does not say).
+
+    The difference over a run is what no setting inside the machine can prevent: on a
+    virtual machine, a tick can be late because the host did not run the loop's CPU at all
+    (docs/realtime.md, "the virtual machine, traced"). On a machine of its own it stays 0.
+    ``/proc/stat`` counts it in clock ticks (10 ms at the usual ``USER_HZ`` of 100).
+    """
+    try:
+        first = stat.read_text().split("\n", 1)[0].split()
+        if first[0] != "cpu":
+            return float("nan")
+        return int(first[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")

@@ -243,6 +243,11 @@ ATTR_INFO: dict[str, tuple[str, str]] = {
         "reads of the stick's shared sample that found no consistent copy within the bounded "
         "tries (the sample held instead)",
     ),
+    "steal_ms": (
+        "ms",
+        "CPU time the hypervisor took from this machine during the run, all CPUs (/proc/stat "
+        "steal, 10 ms steps; 0 on a machine of its own, NaN where the kernel does not say)",
+    ),
     "n_faults": ("1", "number of entries in faults/"),
     "content_sha256": (
         "",

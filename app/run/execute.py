@@ -28,7 +28,7 @@ from app import __version__
 from app.config import ExperimentConfig, LabConfig, dump_yaml
 from app.errors import RecordError, UserError
 from app.loop.ring import EV_FAULT, EV_PRESS, EV_RELEASE, StateRing
-from app.loop.rt_settings import main_priority
+from app.loop.rt_settings import main_priority, steal_ms
 from app.loop.scheduler import TimingStats
 from app.markers.sink import RunMarkers
 from app.record.folders import prepare_out_dir
@@ -150,6 +150,8 @@ class RunResult:
     invalid_reason: str = ""
     realtime: dict[str, str] = field(default_factory=dict)
     wall_s: float = 0.0
+    #: CPU time the hypervisor took from this machine during the run (ms, NaN: unknown)
+    steal_ms: float = math.nan
 
     @property
     def stop_word(self) -> str:
@@ -411,6 +413,8 @@ class RunOutcome:
     overruns: int
     #: reads of the stick's shared sample that gave "no sample" (the writer half-way)
     torn_reads: int = 0
+    #: CPU time the hypervisor took from this machine during the run (ms, NaN: unknown)
+    steal_ms: float = math.nan
 
 
 def _phases(
@@ -461,12 +465,14 @@ def _phases(
         rec = _recorder(writer, driver.ring, exp, lab, plan, opts)
         stops: list[StopWord] = []
         frame_log: FrameLogLike | None = None
+        steal = math.nan
         try:
             with (
                 driver.gc_paused(),
                 _watching(opts, rec, presenter),
                 _on_display_lost(presenter, driver, writer),
             ):
+                steal0 = steal_ms()
                 driver.go(rec, writer)
                 if presenter is not None:
                     frame_log = presenter.run_frames(
@@ -477,6 +483,7 @@ def _phases(
                         driver.stop()
                 driver.wait()
                 driver.end()  # inside the watch: it shows the run's final totals
+                steal = steal_ms() - steal0
                 rec.drain()  # everything the loop published, before deciding how the run ended
         except Exception as exc:
             _abandon(writer)
@@ -508,6 +515,7 @@ def _phases(
             t0=t0,
             overruns=driver.overruns,
             torn_reads=driver.torn_reads,
+            steal_ms=steal,
         )
         result = _finish(outcome)
         reserve_used, writer = writer.reserve_used, None
@@ -603,6 +611,7 @@ def _finish(o: RunOutcome) -> RunResult:
         end_time_utc=datetime.now(UTC).isoformat(timespec="microseconds"),
         overruns=o.overruns,
         input_torn_reads=o.torn_reads,
+        steal_ms=o.steal_ms,
         disk_reserve_used=o.writer.reserve_used,
         **{f"rt_{k}": v for k, v in o.realtime.items()},
     )
@@ -624,4 +633,5 @@ def _finish(o: RunOutcome) -> RunResult:
         invalid_reason=reason,
         realtime=o.realtime,
         wall_s=time.monotonic() - o.t0,
+        steal_ms=o.steal_ms,
     )
