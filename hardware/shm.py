@@ -188,6 +188,11 @@ class RingReader:
     Read with :meth:`pending` (the rows to copy), copy them, then :meth:`commit`: the
     commit re-reads the count and raises :class:`RingLapped` if the writer overwrote any
     of the copied rows meanwhile, so a copy is either whole or refused.
+
+    The writer fills row ``count`` in its slot *before* it publishes it (the loop writes a
+    tick's row from half a millisecond before its deadline on), and that slot is the one of
+    row ``count - capacity``. So a reader a whole ring behind has already lost its oldest
+    row: at most ``capacity - 1`` unread rows are safe to copy.
     """
 
     def __init__(self, ring: Ring, what: str = "reader") -> None:
@@ -198,20 +203,20 @@ class RingReader:
     def pending(self) -> range:
         """The row numbers published since the last commit; raises :class:`RingLapped`."""
         n = self.ring.count
-        if n - self.pos > self.ring.capacity:
+        if n - self.pos >= self.ring.capacity:
             raise RingLapped(n - self.pos, self.ring.capacity, self.what)
         return range(self.pos, n)
 
     def commit(self, rows: range) -> None:
         """The rows of ``rows`` were copied: check they still were the published ones."""
         after = self.ring.count
-        if after - rows.start > self.ring.capacity:
+        if after - rows.start >= self.ring.capacity:
             raise RingLapped(after - rows.start, self.ring.capacity, self.what)
         self.pos = rows.stop
 
     def skip_lapped(self) -> int:
-        """Jump to the oldest row still in the ring; returns how many rows were lost."""
+        """Jump to the oldest row still whole in the ring; returns how many rows were lost."""
         n = self.ring.count
-        lost = max(0, n - self.ring.capacity - self.pos)
+        lost = max(0, n - self.ring.capacity + 1 - self.pos)
         self.pos += lost
         return lost

@@ -94,7 +94,34 @@ def test_a_ring_reader_gets_every_row_once_and_is_told_when_lapped() -> None:
     with pytest.raises(RingLapped) as info:
         reader.pending()
     assert info.value.behind == 5
-    assert reader.skip_lapped() == 1 and list(reader.pending()) == [4, 5, 6, 7]
+    # row 4's slot is the one row 8 is being written into: rows 5-7 are what is left whole
+    assert reader.skip_lapped() == 2 and list(reader.pending()) == [5, 6, 7]
+
+
+def test_a_reader_a_whole_ring_behind_is_lapped_by_the_row_being_written() -> None:
+    """The writer fills row ``count`` before publishing it, in the slot of the oldest row
+    still counted: a copy of that row can be half old, half new, and must be refused."""
+    words = np.zeros(1, np.int64)
+    ring = Ring(words, 4)
+    data = np.zeros(4)
+    reader = RingReader(ring, "recorder")
+    for k in range(3):  # three rows behind a ring of four: whole
+        data[ring.slot(k)] = k
+        ring.publish(k)
+    rows = reader.pending()
+    data[ring.slot(3)] = 3  # the writer fills row 3 (slot 3) before publishing it
+    reader.commit(rows)
+    assert [data[k % 4] for k in rows] == [0, 1, 2]
+    for k in range(3, 6):
+        ring.publish(k)
+    rows = reader.pending()  # rows 3-5, while the writer goes on:
+    ring.publish(6)
+    data[ring.slot(7)] = 7.5  # row 7 half-written into row 3's slot, count still 7
+    with pytest.raises(RingLapped, match="recorder fell 4 rows behind a ring of 4"):
+        reader.commit(rows)
+    with pytest.raises(RingLapped):  # and a whole ring behind is refused before copying
+        reader.pending()
+    assert reader.skip_lapped() == 1 and list(reader.pending()) == [4, 5, 6]
 
 
 def test_the_display_rows_rehearsal_reads_the_next_slot_and_writes_nothing() -> None:
