@@ -263,6 +263,11 @@ def _cli(*args: str, **kw: object) -> subprocess.Popen[str]:
     )
 
 
+def _semaphores() -> set[str]:
+    """Named POSIX semaphores of Python's multiprocessing (``/dev/shm/sem.mp-*``)."""
+    return {f.name for f in Path("/dev/shm").glob("sem.mp-*")}
+
+
 def test_killed_run_resumes_without_recomputing_written_chunks(
     local_run: Path, tmp_path: Path
 ) -> None:
@@ -280,6 +285,7 @@ def test_killed_run_resumes_without_recomputing_written_chunks(
         "1",
         "--no-progress",
     ]
+    sems = _semaphores()
     p = _cli(*args)
     chunks = out / "chunks"
     deadline = time.monotonic() + 240
@@ -291,6 +297,10 @@ def test_killed_run_resumes_without_recomputing_written_chunks(
     finally:
         os.killpg(p.pid, signal.SIGKILL)
         p.communicate()
+        # kill -9 of the whole group kills multiprocessing's resource tracker too, so the
+        # named semaphores of Dask's worker processes stay behind: this test's own mess
+        for name in _semaphores() - sems:
+            (Path("/dev/shm") / name).unlink(missing_ok=True)
     before = {f.name: (f.stat().st_ino, f.stat().st_mtime_ns) for f in chunks.glob("*.parquet")}
     assert 2 <= len(before) < 24
     assert not (out / "cases.parquet").exists()
