@@ -196,34 +196,9 @@ class TrackingTask:
         lim = self.spec.max_deflection_deg
         if u > lim or u < -lim:
             u = lim if u > lim else -lim
-        y = self.ce.y
-        i = self.ring.slot(k)
         # the row's slot is not published until finish_tick (prepare writes it too), so the
         # rehearsal may write it: the tick writes every one of these columns again
-        (
-            col_u,
-            col_y,
-            col_e,
-            col_button,
-            col_wake,
-            col_missed,
-            col_seq,
-            col_valid,
-            col_recv,
-            col_age,
-            col_angle,
-        ) = self._after
-        col_u[i] = u
-        col_y[i] = y
-        col_e[i] = ft - y
-        col_button[i] = self.button
-        col_wake[i] = sample.recv_ns
-        col_missed[i] = False
-        col_seq[i] = sample.seq
-        col_valid[i] = sample.valid
-        col_recv[i] = sample.recv_ns
-        col_age[i] = math.nan
-        col_angle[i] = sample.angle_deg
+        self._write_after(self.ring.slot(k), u, self.ce.y, ft, sample.recv_ns, False, sample)
         _ = self.ce.peek(coeffs, u)  # computed, never kept
 
     def tick(self, tick: Tick, now_ns: int | None = None) -> None:
@@ -267,8 +242,21 @@ class TrackingTask:
         else:
             u = self.last_valid_u if spec.invalid_input == "hold" else 0.0
         y = self.ce.y
+        self._write_after(self.ring.slot(k), u, y, ft, tick.wake_ns, tick.missed, sample)
+        self.ce.advance(coeffs, u)
+        self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
 
-        i = self.ring.slot(k)
+    def _write_after(
+        self,
+        i: int,
+        u: float,
+        y: float,
+        ft: float,
+        wake_ns: int,
+        missed: bool,
+        sample: StickSample,
+    ) -> None:
+        """The columns of slot ``i`` that a tick writes after its deadline."""
         (
             col_u,
             col_y,
@@ -286,16 +274,13 @@ class TrackingTask:
         col_y[i] = y
         col_e[i] = ft - y
         col_button[i] = self.button
-        col_wake[i] = tick.wake_ns
-        col_missed[i] = tick.missed
+        col_wake[i] = wake_ns
+        col_missed[i] = missed
         col_seq[i] = sample.seq
         col_valid[i] = sample.valid
         col_recv[i] = sample.recv_ns
-        col_age[i] = (tick.wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
+        col_age[i] = (wake_ns - sample.recv_ns) * 1e-9 if sample.seq else math.nan
         col_angle[i] = sample.angle_deg
-
-        self.ce.advance(coeffs, u)
-        self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
 
     def _range_fault(self, sample: StickSample) -> None:
         self.out_of_range = True
