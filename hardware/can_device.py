@@ -416,6 +416,11 @@ class CanRoutedDevice(InputDevice):
             options = dict(device_options.pop("bus_options", None) or {})
             options.setdefault("port", random.randint(20_000, 60_000))
             options.setdefault("receive_own_messages", False)
+            # hop limit 0: the frames are looped back on this machine and never sent out on
+            # the network (python-can's default of 1 puts every frame on the lab's LAN; on a
+            # virtual machine each send is also an exit to the host that can cost the vCPU
+            # milliseconds: docs/realtime.md, "The simulated stick's frames")
+            options.setdefault("hop_limit", 0)
             device_options["bus_options"] = options
         self.device = CanInputDevice(
             profile,

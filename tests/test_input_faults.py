@@ -68,7 +68,7 @@ def test_faults_are_logged_and_make_the_run_invalid(tmp_path: Path) -> None:
             ],
         )
     )
-    tx = can.Bus(interface="udp_multicast", channel=group)
+    tx = can.Bus(interface="udp_multicast", channel=group, hop_limit=0)  # kept on this machine
     try:
         wait_for_file(tmp_path, "*.h5.partial")
         good, bad = profile.encode_stick(2.0), profile.encode_stick(0.0, valid=False)
@@ -120,7 +120,7 @@ def test_implausible_input_makes_the_run_invalid(tmp_path: Path) -> None:
             ],
         )
     )  # fmt: skip
-    tx = can.Bus(interface="udp_multicast", channel=group)
+    tx = can.Bus(interface="udp_multicast", channel=group, hop_limit=0)  # kept on this machine
     try:
         wait_for_file(tmp_path, "*.h5.partial")
         good = profile.encode_stick(2.0)

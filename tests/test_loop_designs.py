@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -112,6 +113,39 @@ def test_sender_in_its_own_process_reaches_the_polled_receiver() -> None:
         assert not any(t.name.startswith("can-") for t in threading.enumerate())
     finally:
         dev.stop()
+
+
+def _sent_on_the_network() -> int:
+    """Packets sent so far on every interface but the loopback one (Linux counters)."""
+    total = 0
+    for stats in Path("/sys/class/net").glob("*/statistics/tx_packets"):
+        if stats.parent.parent.name != "lo":
+            total += int(stats.read_text())
+    return total
+
+
+@pytest.mark.slow
+def test_the_simulated_sticks_frames_stay_on_this_machine() -> None:
+    # the sender process and the receiver meet on UDP multicast; with python-can's hop
+    # limit of 1 every frame also went out on the lab's network, and on a virtual machine
+    # each one cost the host an exit that took the vCPUs for milliseconds (docs/realtime.md)
+    dev = CanRoutedDevice(_Source(), "lab", device_period_s=0.01, sender="process", receive="poll")
+    assert dev.device.interface == "udp_multicast"
+    assert dev.device._bus_options["hop_limit"] == 0
+    dev.start()
+    try:
+        dev.observe(1.0, 5.5, 0.0, time.monotonic_ns())
+        wait_for(lambda: dev.latest(time.monotonic_ns()).angle_deg > 5, timeout_s=60.0)
+        seq0, sent0 = dev.latest(time.monotonic_ns()).seq, _sent_on_the_network()
+        time.sleep(1.0)
+        frames = dev.latest(time.monotonic_ns()).seq - seq0
+        sent = _sent_on_the_network() - sent0
+    finally:
+        dev.stop()
+    assert frames >= 20  # the sender ran (a stick and a button frame every 10 ms)
+    # about 200 frames were sent in that second; the counters also count whatever else this
+    # machine sent meanwhile, which is far less
+    assert sent < 50, (sent, frames)
 
 
 class _Invalid(InputDevice):

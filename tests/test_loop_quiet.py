@@ -357,7 +357,9 @@ def test_receive_process_hands_samples_edges_and_faults_over(udp: tuple[str, int
         receive="process",
         bus_options={"port": port},
     )
-    tx = can.Bus(interface="udp_multicast", channel=group, port=port, receive_own_messages=False)
+    tx = can.Bus(
+        interface="udp_multicast", channel=group, port=port, receive_own_messages=False, hop_limit=0
+    )
     dev.start()
     try:
         threads = threading.active_count()
