@@ -23,7 +23,7 @@ from app.dynamics.controlled_element import ControlledElement
 from app.dynamics.forcing import ForcingFunction
 from app.loop.clock import MonotonicClock, VirtualClock, wait_design
 from app.loop.ring import StateRing
-from app.loop.rt_settings import CpuPlan, cpu_plan, keep_off
+from app.loop.rt_settings import CpuPlan, apply_realtime, cpu_plan, keep_off
 from app.loop.scheduler import Scheduler, Tick
 from app.loop.task import TaskSpec, TrackingTask
 from app.record.layout import TICK_DATASETS
@@ -461,16 +461,40 @@ def _lab(**values: object) -> LabConfig:
 
 def test_the_loop_takes_the_last_cpu_and_the_rest_keep_off_it() -> None:
     allowed = os.sched_getaffinity(0)
-    plan = cpu_plan(_lab().realtime)
+    may = lambda: (True, "root")  # noqa: E731 - SCHED_FIFO allowed, whoever runs the test
+    plan = cpu_plan(_lab().realtime, may)
     if len(allowed) < 2:
         assert plan is None  # one CPU: nothing to share out
         return
     assert plan == CpuPlan(frozenset({max(allowed)}), frozenset(allowed - {max(allowed)}))
     assert "loop on CPU" in plan.describe()
-    assert cpu_plan(_lab(isolate_loop_cpu=False).realtime) is None
+    assert cpu_plan(_lab(isolate_loop_cpu=False).realtime, may) is None
     first = min(allowed)
-    named = cpu_plan(_lab(cpu_affinity=[first]).realtime)
+    named = cpu_plan(_lab(cpu_affinity=[first]).realtime, may)
     assert named == CpuPlan(frozenset({first}), frozenset(allowed - {first}))
+    # a loop without SCHED_FIFO has no CPU to keep free: everything shares every CPU
+    assert cpu_plan(_lab(sched_fifo=False).realtime, may) is None
+    assert cpu_plan(_lab().realtime, lambda: (False, "not root")) is None
+
+
+def test_a_loop_refused_sched_fifo_takes_back_every_cpu() -> None:
+    allowed = os.sched_getaffinity(0)
+    if len(allowed) < 2:
+        pytest.skip("one CPU")
+    plan = CpuPlan(frozenset({max(allowed)}), frozenset(allowed - {max(allowed)}))
+    # as the loop process starts: with the CPUs of the rest of trackexp, then no SCHED_FIFO
+    # (sched_fifo: false stands for the kernel's refusal; nothing else that changes this
+    # process is asked for)
+    cfg = _lab(
+        sched_fifo=False, own_autogroup=False, slice_us=0, timerslack_ns=0, main_nice=0
+    ).realtime
+    os.sched_setaffinity(0, plan.others)
+    try:
+        st = apply_realtime(cfg, plan)
+        assert os.sched_getaffinity(0) == allowed and not st.own_cpu
+        assert st.report["cpu_affinity"].startswith("not applied: without SCHED_FIFO")
+    finally:
+        os.sched_setaffinity(0, allowed)
 
 
 def test_keep_off_moves_every_thread_and_puts_them_back() -> None:

@@ -152,10 +152,10 @@ class RealtimeConfig:
     ] = ()
     cpu_dma_latency: bool = False
     lock_memory: bool = False
-    #: during a real-time run the loop process has a CPU to itself (the last one allowed,
-    #: or ``cpu_affinity``) and trackexp's other processes keep off it. Without
-    #: SCHED_FIFO the loop itself is not pinned there (another program on that CPU would
-    #: hold it up for a whole time slice) but may run on any CPU
+    #: during a real-time run with SCHED_FIFO the loop process has a CPU to itself (the
+    #: last one allowed, or ``cpu_affinity``) and trackexp's other processes keep off it.
+    #: Without SCHED_FIFO nothing is kept off a CPU and the loop may run on any: measured
+    #: better, idle and under load (docs/realtime.md)
     isolate_loop_cpu: bool = True
     #: nice value asked for the main process's display and recorder threads during a
     #: real-time run (best effort: lowering it needs root, CAP_SYS_NICE or RLIMIT_NICE)

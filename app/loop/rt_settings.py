@@ -108,12 +108,19 @@ def _cpus(cpus: frozenset[int]) -> str:
     return ",".join(str(c) for c in sorted(cpus))
 
 
-def cpu_plan(cfg: RealtimeRequest) -> CpuPlan | None:
-    """The placement for this machine, or None (one CPU, or not asked for).
+def cpu_plan(
+    cfg: RealtimeRequest, permission: Callable[[], tuple[bool, str]] | None = None
+) -> CpuPlan | None:
+    """The placement for this machine, or None (one CPU, not asked for, or no SCHED_FIFO).
 
     ``cpu_affinity``, when given, names the loop's CPUs; otherwise, with
-    ``isolate_loop_cpu``, the loop takes the last CPU this process may use.
+    ``isolate_loop_cpu``, the loop takes the last CPU this process may use. Only for a
+    loop that will have SCHED_FIFO (``permission``: :func:`fifo_permission` by default):
+    at normal priority a CPU kept free of trackexp's other processes was measured worse
+    than sharing every CPU, idle and under load (docs/realtime.md).
     """
+    if cfg.sched_fifo is False or not (permission or fifo_permission)()[0]:
+        return None
     try:
         allowed = frozenset(os.sched_getaffinity(0))
     except (OSError, AttributeError):
@@ -331,12 +338,16 @@ def apply_realtime(cfg: RealtimeRequest, plan: CpuPlan | None = None) -> Realtim
     else:
         r["autogroup"] = "off"
     if plan is not None and not fifo:
-        # measured (docs/realtime.md): at normal priority a loop held to one CPU waits a
-        # whole time slice whenever another program runs there; free, it takes either CPU
-        r["cpu_affinity"] = (
-            f"not applied: without SCHED_FIFO the loop may use every CPU "
-            f"(the rest of trackexp keeps off CPU {_cpus(plan.loop)})"
-        )
+        # SCHED_FIFO was expected but refused: this process inherited the CPUs of the rest
+        # of trackexp, and at normal priority sharing every CPU holds best (docs/realtime.md)
+        every = plan.loop | plan.others
+        try:
+            os.sched_setaffinity(0, set(every))
+            r["cpu_affinity"] = (
+                f"not applied: without SCHED_FIFO the loop may use every CPU ({_cpus(every)})"
+            )
+        except (OSError, ValueError) as exc:
+            r["cpu_affinity"] = f"not applied: {exc}"
     elif plan is not None:
         try:
             os.sched_setaffinity(0, set(plan.loop))
@@ -350,6 +361,10 @@ def apply_realtime(cfg: RealtimeRequest, plan: CpuPlan | None = None) -> Realtim
             r["cpu_affinity"] = f"applied {sorted(cfg.cpu_affinity)}"
         except (OSError, AttributeError, ValueError) as exc:
             r["cpu_affinity"] = f"not applied: {exc}"
+    elif not fifo and cfg.isolate_loop_cpu:
+        r["cpu_affinity"] = (
+            "not applied: without SCHED_FIFO the loop and the rest of trackexp share every CPU"
+        )
     else:
         r["cpu_affinity"] = "off"
     if cfg.lock_memory:

@@ -273,6 +273,8 @@ class ProcessDriver:
             self._restore()
             raise
         self.realtime_report = self._lp.realtime_report
+        if self.realtime_report.get("policy") != "SCHED_FIFO":
+            self._restore()  # the kernel refused it: the loop has no CPU to keep free
 
     def _restore(self) -> None:
         if self._restore_cpus is not None:
