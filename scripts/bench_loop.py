@@ -345,6 +345,7 @@ REALTIME_CONFIGS: dict[str, dict[str, object]] = {
         "realtime.main_nice": 0,
         "realtime.isolate_loop_cpu": False,
         "loop.spin_margin_us": 0,
+        "loop.nap_us": 0,
         "loop.prepare_lead_us": 0,
         "loop.spin_whole_period": "never",
         # what a plain loop gets: the kernel's default slice and timer slack, its session

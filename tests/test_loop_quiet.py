@@ -237,6 +237,36 @@ def test_the_fifo_margin_grows_with_late_wake_ups_and_shrinks_again() -> None:
     assert adaptive.oversleep_ns < 5_000
 
 
+def test_a_long_sleep_ends_in_a_nap_and_a_short_one_does_not() -> None:
+    # without SCHED_FIFO the wake-up at the deadline follows a short sleep (loop.nap_us)
+    tm = _Time()
+    clock = MonotonicClock(50_000, 50_000, tm.now, tm.sleep, nap_ns=2_000_000)
+    wake = clock.sleep_until(10_000_000)
+    assert [to for _from, to in tm.sleeps] == [7_950_000, 9_950_000]
+    assert 10_000_000 <= wake <= 10_000_000 + tm.step
+    # a wait shorter than the nap (1 kHz) is one sleep
+    clock.sleep_until(11_000_000)
+    assert [to for _from, to in tm.sleeps[2:]] == [10_950_000]
+    # the first sleep overshot into the nap: the second sleeps only what is left
+    tm2 = _Time(overshoot=1_500_000)
+    late = MonotonicClock(50_000, 0, tm2.now, tm2.sleep, nap_ns=2_000_000)
+    late.sleep_until(10_000_000)
+    (_a, b), (c, d) = tm2.sleeps
+    assert b == 7_950_000 + 1_500_000 and abs((d - c) - (500_000 + 1_500_000)) <= tm2.step
+    w = wait_design(
+        fifo=False, own_cpu=False, rate_hz=100, spin_margin_us=50, fifo_spin_us=300,
+        prepare_lead_us=50, spin_whole_period="never", nap_us=2000,
+    )  # fmt: skip
+    assert w.clock().nap_ns == 2_000_000 and w.description.startswith(
+        "sleep (in two, the second 2000 us), then spin"
+    )
+    fifo = wait_design(
+        fifo=True, own_cpu=True, rate_hz=100, spin_margin_us=50, fifo_spin_us=300,
+        prepare_lead_us=500, spin_whole_period="never", nap_us=2000,
+    )  # fmt: skip
+    assert fifo.clock().nap_ns == 0  # a SCHED_FIFO sleep wakes at once: nothing to gain
+
+
 def test_the_clock_never_prepares_in_fast_mode() -> None:
     seen: list[int] = []
     VirtualClock().sleep_until(10**9, lambda: seen.append(0))
@@ -689,7 +719,9 @@ def test_a_real_time_run_records_the_scheduling_it_got_and_says_it_plainly(
     else:  # said once on the terminal, and in the record
         assert p.stderr.count(NO_RT_NOTICE) == 1 and attrs["rt_notice"] == NO_RT_NOTICE
         assert attrs["rt_policy"] == "SCHED_OTHER" and attrs["rt_priority"] == "0"
-        assert attrs["rt_wait_design"].startswith("sleep, then spin the last 50 us")
+        assert attrs["rt_wait_design"].startswith(
+            "sleep (in two, the second 2000 us), then spin the last 50 us"
+        )
         assert attrs["rt_timerslack_ns"].startswith("applied: 1 ns")
         assert attrs["rt_autogroup"].startswith("applied: a session of its own")
     assert attrs["rt_reason"].startswith(f"sched_fifo: {fifo}")

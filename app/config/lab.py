@@ -27,6 +27,11 @@ class LoopConfig:
     #: slack of 1 ns the sleep ends within tens of microseconds (docs/realtime.md).
     #: At most a tenth of the period is used, and the prepare lead is cut to it
     spin_margin_us: Annotated[int, Field(ge=0, le=20_000)] = 50
+    #: without SCHED_FIFO: a sleep longer than this ends in a second sleep this long, so
+    #: the wake-up for the deadline follows a short sleep. Why: beside busy programs a
+    #: loop woken from a whole period's sleep was often not let onto the CPU until the
+    #: next scheduler tick, one woken from a 2 ms sleep seldom (docs/realtime.md); 0: one sleep
+    nap_us: Annotated[int, Field(ge=0, le=20_000)] = 2000
     #: a tick later than this many periods is not caught up but counted as missed
     max_catchup_ticks: Annotated[int, Field(ge=1, le=1000)] = 3
     #: the recorder flushes at least this often (at most one second may be lost: docs/methods/experiment.md)

@@ -69,6 +69,11 @@ class MonotonicClock:
         clock-reading spin runs at about half speed (measured: a fixed piece of work
         34 us after a plain spin, 17 us after a spin that ran Python work); a spin that
         rehearses the tick's arithmetic leaves the tick itself warm.
+    nap_ns : int, optional
+        A sleep longer than this is taken in two: to ``nap_ns`` before its end, then the
+        rest (0: one sleep). Why: at normal priority beside busy programs, a task woken from
+        a long sleep was often left waiting for the next scheduler tick, one woken from a
+        short sleep seldom (measured, docs/realtime.md).
     """
 
     def __init__(
@@ -79,7 +84,9 @@ class MonotonicClock:
         sleep: Callable[[float], object] = time.sleep,
         adapt_max_ns: int = 0,
         rehearse_stop_ns: int = 0,
+        nap_ns: int = 0,
     ) -> None:
+        self.nap_ns = int(nap_ns)
         self.spin_margin_ns = int(spin_margin_ns)
         self.rehearse_stop_ns = int(rehearse_stop_ns)
         self.prepare_lead_ns = int(prepare_lead_ns)
@@ -100,6 +107,10 @@ class MonotonicClock:
         now = self._now
         t = now()
         coarse = target_ns - margin_ns - t
+        if self.nap_ns and coarse > self.nap_ns:
+            self._sleep((coarse - self.nap_ns) * 1e-9)
+            t = now()
+            coarse = target_ns - margin_ns - t
         if coarse > 0:
             self._sleep(coarse * 1e-9)
             t = now()
@@ -208,6 +219,8 @@ class WaitDesign:
     adapt_max_ns: int = 0
     #: the spin rehearses the tick until this long before the deadline (0: never)
     rehearse_stop_ns: int = 0
+    #: a longer sleep ends in a second sleep this long (0: one sleep per wait)
+    nap_ns: int = 0
 
     def clock(self) -> MonotonicClock:
         return MonotonicClock(
@@ -215,6 +228,7 @@ class WaitDesign:
             self.prepare_lead_ns,
             adapt_max_ns=self.adapt_max_ns,
             rehearse_stop_ns=self.rehearse_stop_ns,
+            nap_ns=self.nap_ns,
         )
 
 
@@ -229,6 +243,7 @@ def wait_design(
     fifo_spin_max_us: float = 0.0,
     spin_whole_period: Literal["auto", "always", "never"],
     spin_rehearsal: bool = False,
+    nap_us: float = 0.0,
 ) -> WaitDesign:
     """The waiting design for the scheduling the loop process actually got.
 
@@ -240,7 +255,9 @@ def wait_design(
       rest, one wake-up per tick. The timer slack of 1 ns (``realtime.timerslack_ns``)
       makes the sleep end within tens of microseconds; a loop that runs longer than its
       short slice on waking is preempted at the next scheduler tick and waits for a whole
-      slice of another program, so the spin stays short.
+      slice of another program, so the spin stays short. A sleep longer than ``nap_us``
+      ends in a second sleep of ``nap_us``: the wake-up at the deadline then follows a
+      short sleep, which the fair scheduler lets onto a busy CPU far more often.
       ``spin_whole_period`` (``always``, or ``auto`` with a CPU of its own) spins instead:
       the best on an idle virtual machine, whose idle CPUs take milliseconds to wake.
 
@@ -277,12 +294,17 @@ def wait_design(
             rehearse_stop_ns=stop,
         )
     # measured under load (docs/realtime.md): at normal priority a loop that spins for
-    # long (1 ms at 100 Hz: lateness p99 15x the plain sleep's), or wakes twice per tick,
-    # waits for other programs' time slices; so one wake-up per tick and a short spin
+    # long (1 ms at 100 Hz: lateness p99 15x the plain sleep's) waits for other programs'
+    # time slices, so the spin is short; and the wake-up at the deadline comes after a
+    # short sleep (nap_us), which a busy CPU gives way to at once far more often
     period = 1_000_000_000 // rate_hz
+    nap = round(nap_us * 1000)
     margin = min(round(spin_margin_us * 1000), period // _FAIR_BUSY_DIVISOR)
     lead = min(lead, margin)
     stop = stop if lead > stop else 0  # a lead shorter than the stop leaves no rehearsal
     rehearsal = f"; rehearsed to {stop // 1000} us before the deadline" if stop else ""
     prep = f"; the tick's input-free part {lead // 1000} us before it{rehearsal}" if lead else ""
-    return WaitDesign(margin, lead, f"sleep, then spin the last {margin // 1000} us{prep}", 0, stop)
+    naps = f" (in two, the second {nap // 1000} us)" if nap else ""
+    return WaitDesign(
+        margin, lead, f"sleep{naps}, then spin the last {margin // 1000} us{prep}", 0, stop, nap
+    )

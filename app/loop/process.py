@@ -71,6 +71,8 @@ class LoopParts:
     spin_whole_period: Literal["auto", "always", "never"] = "never"
     #: rehearse the tick while spinning for its deadline (loop.spin_rehearsal)
     spin_rehearsal: bool = False
+    #: without SCHED_FIFO: the last part of a long sleep is a sleep of its own (loop.nap_us)
+    nap_us: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,7 @@ def _serve(args: _Args, conn: Connection) -> None:
             prepare_lead_us=parts.prepare_lead_us,
             spin_whole_period=parts.spin_whole_period,
             spin_rehearsal=parts.spin_rehearsal,
+            nap_us=parts.nap_us,
         )
         rt.report["wait_design"] = wait.description
         clock = wait.clock()

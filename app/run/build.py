@@ -114,6 +114,7 @@ def loop_parts(
         float(lc.prepare_lead_us),
         lc.spin_whole_period,
         lc.spin_rehearsal,
+        float(lc.nap_us),
     )
 
 
