@@ -9,6 +9,7 @@ name: default               # a name for this rig, stored in every record's conf
 loop:
   rate_hz: 100              # loop rate, Hz (10..1000); the seed's simulations used 100 Hz
   spin_margin_us: 50        # without SCHED_FIFO: sleep until this long before each deadline, then spin, us
+  nap_us: 2000              # without SCHED_FIFO: a longer sleep ends in a second sleep this long, us (0: one)
   max_catchup_ticks: 3      # a tick later than this many periods is counted as missed
   flush_interval_s: 0.5     # the record is flushed at least this often, s (<= 1: a crash loses less)
   switch_interval_us: 200.0 # sys.setswitchinterval of the loop process, us (GIL hand-over)
