@@ -62,6 +62,7 @@ realtime:                   # real-time settings of the loop process; each repor
   fifo_priority: 50         # its priority, 1..99
   fifo_spin_us: 300         # under SCHED_FIFO: sleep until this long before each deadline, then spin, us
   fifo_spin_max_us: 2500    # under SCHED_FIFO: the margin grows up to this after late wake-ups, us (0: fixed)
+  deadline_phase: true      # under SCHED_FIFO: the deadlines between the CPU's periodic interruptions (probed 150 ms)
   cpu_affinity: []          # CPUs the loop process may run on, e.g. [3]
   isolate_loop_cpu: true    # during a run the loop has a CPU (the last, or cpu_affinity) to itself
   main_nice: -10            # nice of the display and recorder threads during a run (best effort)

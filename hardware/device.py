@@ -120,12 +120,14 @@ class InputDevice(ABC):
         """
 
     def rehearse(self) -> None:  # noqa: B027 - optional hook
-        """Read what the next :meth:`latest` (and the tick's other calls) will read, and
-        keep nothing.
+        """Read what the next :meth:`latest` (and the tick's other calls) will read.
 
         The loop calls this over and over while it spins for a deadline, so that the reads
         after the deadline run on a warm interpreter. Stricter than :meth:`warm`: no input
-        consumed or stamped, nothing counted, nothing written or sent, no system call.
+        consumed or stamped, nothing counted, nothing written or sent, no system call. A
+        device may keep a copy of the newest sample it was handed (the next :meth:`latest`
+        then only checks that nothing newer came); what :meth:`latest` returns is the
+        same with or without rehearsals.
         """
 
     def __enter__(self) -> InputDevice:

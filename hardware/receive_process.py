@@ -237,6 +237,8 @@ class ReceiverProcess:
         self._edges: list[ButtonEdge] = []
         self._faults: list[Fault] = []
         self._sample: StickSample = NO_SAMPLE
+        #: the seqlock version ``_sample`` was copied at (-1: none yet)
+        self._version = -1
         self._died_reported = False
         self._checks = 0
 
@@ -267,25 +269,36 @@ class ReceiverProcess:
     def sample(self) -> StickSample:
         """The newest sample the child published (raw validity).
 
-        A bounded read (:class:`~hardware.shm.Seqlock`): if no consistent copy comes
-        within its tries (the child is half-way through a write, or died half-way) the
-        previous sample is kept and :attr:`torn_reads` counts the miss; the tick never
-        waits for the child.
+        One word when nothing was published since the copy this side holds (the loop's
+        rehearsal takes it while it spins for the deadline, so the tick after the deadline
+        mostly only compares the version). Otherwise a bounded read
+        (:class:`~hardware.shm.Seqlock`): if no consistent copy comes within its tries (the
+        child is half-way through a write, or died half-way) the previous sample is kept
+        and :attr:`torn_reads` counts the miss; the tick never waits for the child.
         """
-        got = self._shared.read()
-        if got is None:
-            self.torn_reads += 1
+        if self._shared.version == self._version:
             return self._sample
-        (recv_ns, seq), (angle, valid, ts) = got
+        return self._copy(count_torn=True)
+
+    def _copy(self, count_torn: bool) -> StickSample:
+        got = self._shared.read_versioned()
+        if got is None:
+            if count_torn:
+                self.torn_reads += 1
+            return self._sample
+        version, (recv_ns, seq), (angle, valid, ts) = got
+        self._version = version
         if seq != self._sample.seq:
             self._sample = StickSample(angle, valid != 0.0, ts, recv_ns, seq)
         return self._sample
 
     def peek(self) -> None:
-        """Read the shared sample and the event count, and keep nothing (a torn read is
-        not counted): the loop's rehearsal of :meth:`sample` and of the drains while it
-        spins for a deadline."""
-        self._shared.read()
+        """The loop's rehearsal of :meth:`sample` and of the drains while it spins for a
+        deadline: a copy of the newest shared sample is taken (a torn read is not
+        counted), and the event count is read. Nothing is consumed: the sample stays
+        in shared memory, and :meth:`sample` still returns whatever is newest when the
+        tick asks."""
+        self._copy(count_torn=False)
         _ = self._ctl[_EVENTS] - self._seen
 
     def warm(self) -> None:

@@ -93,7 +93,7 @@ class Seqlock:
     @property
     def version(self) -> int:
         """Even: complete; odd: being written (or the writer died while writing)."""
-        return int(self._w[0])
+        return self._w[0]  # type: ignore[no-any-return]
 
     def write(self, ints: Sequence[int], floats: Sequence[float]) -> None:
         """Publish new values (the one writer only)."""
@@ -118,6 +118,15 @@ class Seqlock:
 
         None means "no sample": the caller keeps what it had and counts the miss.
         """
+        got = self.read_versioned()
+        return None if got is None else (got[1], got[2])
+
+    def read_versioned(self) -> tuple[int, list[int], list[float]] | None:
+        """:meth:`read`, with the (even) version the copy was taken at.
+
+        A reader that keeps the version can later tell with one word whether its copy is
+        still the newest: the one writer changes the version with every write.
+        """
         words, values = self._w, self._f
         hi, nf = self.n_ints + 1, self.n_floats
         for _ in range(self.tries):
@@ -127,7 +136,7 @@ class Seqlock:
             ints = words[1:hi].tolist()
             floats = values[:nf].tolist()
             if words[0] == v:
-                return ints, floats
+                return v, ints, floats
         return None
 
 

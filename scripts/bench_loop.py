@@ -355,15 +355,17 @@ REALTIME_CONFIGS: dict[str, dict[str, object]] = {
     },
 }
 PLAIN = "plain time.sleep loop"
+DEFAULT = "default (sched_fifo auto)"
 OFF = "sched_fifo off"
 
 
-def parse_variant(text: str) -> tuple[str, dict[str, object]]:
-    """``NAME:KEY=VALUE,KEY=VALUE``: a configuration over ``sched_fifo off``."""
+def parse_variant(text: str, base: str = OFF) -> tuple[str, dict[str, object]]:
+    """``NAME:KEY=VALUE,KEY=VALUE``: a configuration over ``base`` (``sched_fifo off``, or
+    the default configuration for ``--fifo-variant``)."""
     name, sep, rest = text.partition(":")
     if not sep or not name.strip():
         raise SystemExit(f"--variant {text!r}: expected NAME:KEY=VALUE[,KEY=VALUE...]")
-    settings: dict[str, object] = dict(REALTIME_CONFIGS[OFF])
+    settings: dict[str, object] = dict(REALTIME_CONFIGS[base])
     for kv in filter(None, rest.split(",")):
         key, eq, value = kv.partition("=")
         if not eq:
@@ -502,6 +504,9 @@ def part_realtime(
             )
         rt = runs[0][0].realtime
         print(f"      {'':<27} wait: {rt.get('wait_design', '?')}")
+        for res, _ld, _st in runs:
+            if "deadline_phase" in res.realtime:
+                print(f"      {'':<27} deadline phase: {res.realtime['deadline_phase']}")
         print(
             f"      {'':<27} slice: {rt.get('slice', '?')}; timer slack: "
             f"{rt.get('timerslack_ns', '?')}; autogroup: {rt.get('autogroup', '?')}"
@@ -622,6 +627,14 @@ def main() -> None:
         metavar="NAME:KEY=VALUE,...",
         help="--part realtime: one more configuration, over 'sched_fifo off' (repeatable)",
     )
+    ap.add_argument(
+        "--fifo-variant",
+        action="append",
+        default=[],
+        metavar="NAME:KEY=VALUE,...",
+        help="--part realtime: one more configuration, over the default (repeatable), e.g. "
+        "'no phase:realtime.deadline_phase=false'",
+    )
     ap.add_argument("--design-seconds", type=float, default=20.0, help="length of each design run")
     ap.add_argument(
         "--rounds",
@@ -642,6 +655,7 @@ def main() -> None:
         extra = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in a.set)}
         only = tuple(a.configs.split(",")) if a.configs else ()
         variants = dict(parse_variant(v) for v in a.variant)
+        variants |= dict(parse_variant(v, DEFAULT) for v in a.fifo_variant)
         part_realtime(
             a.load, a.seconds, a.rounds, tuple(a.rate), extra, only, variants, a.load_sessions
         )

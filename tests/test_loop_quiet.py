@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import subprocess
 import sys
 import textwrap
@@ -712,11 +713,22 @@ def test_a_real_time_run_records_the_scheduling_it_got_and_says_it_plainly(
     (path,) = tmp_path.glob("*.h5")
     with h5py.File(path) as f:
         attrs = {k: str(v) for k, v in f.attrs.items() if k.startswith("rt_")}
+        deadlines = f["timing/deadline_ns"][:]
     assert "Traceback" not in p.stderr
     if fifo == "auto" and attrs["rt_policy"] == "SCHED_FIFO":
         assert fifo_permission()[0] and NO_RT_NOTICE not in p.stderr and "rt_notice" not in attrs
         assert attrs["rt_wait_design"].startswith("SCHED_FIFO: sleep, then spin")
-    else:  # said once on the terminal, and in the record
+        # the grid starts where the probe said, or the record says why it did not
+        phase = attrs["rt_deadline_phase"]
+        placed = re.match(r"applied: deadlines at (\d+) us of every 1000 us", phase)
+        if placed:
+            assert set((deadlines % 1_000_000).tolist()) == {int(placed[1]) * 1000}
+        else:  # nothing periodic found (a machine of its own), or nowhere quiet enough
+            assert phase.startswith("not applied: "), phase
+    else:
+        assert attrs["rt_deadline_phase"] == "not applied: without SCHED_FIFO"
+    if fifo != "auto" or attrs["rt_policy"] != "SCHED_FIFO":
+        # said once on the terminal, and in the record
         assert p.stderr.count(NO_RT_NOTICE) == 1 and attrs["rt_notice"] == NO_RT_NOTICE
         assert attrs["rt_policy"] == "SCHED_OTHER" and attrs["rt_priority"] == "0"
         assert attrs["rt_wait_design"].startswith(
@@ -726,3 +738,31 @@ def test_a_real_time_run_records_the_scheduling_it_got_and_says_it_plainly(
         assert attrs["rt_autogroup"].startswith("applied: a session of its own")
     assert attrs["rt_reason"].startswith(f"sched_fifo: {fifo}")
     assert {"rt_main_nice", "rt_slice", "rt_cpu_affinity", "rt_timerslack_ns"} <= attrs.keys()
+
+
+def test_the_simulated_participant_sees_a_tick_after_its_row_is_published() -> None:
+    """The hand-over of what the display showed is no part of the tick's work: the runner
+    gives it to the device after the row is out, and the device sees every tick's values."""
+    from app.loop.runner import run_ticks
+
+    class Watching(_Replay):
+        def __init__(self, ring: StateRing) -> None:
+            self.ring = ring
+            self.seen: list[tuple[float, float, float, int, int]] = []
+
+        def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
+            self.seen.append((t, ft_deg, y_deg, now_ns, self.ring.count))
+
+    ring = StateRing.local(4096)
+    forcing = ForcingFunction(n=(3, 7), amp_deg=(1.0, 0.5), phase_rad=(0.1, 0.2))
+    ce = ControlledElement((15.0, 0.0), (2.0, 6.0), 0.5, 2.0)
+    dev = Watching(ring)
+    task = TrackingTask(TaskSpec(100, 0.5, 1.0), forcing, ce, dev, ring)
+    clock = VirtualClock(0)
+    n = run_ticks(task, Scheduler(clock, 100), 0, clock.now_ns)
+    assert n == task.spec.n_ticks == len(dev.seen) == 150
+    cols = ring.cols
+    for k, (t, ft, y, now_ns, published) in enumerate(dev.seen):
+        assert published == k + 1  # row k was out before the device saw tick k
+        assert (t, ft, y) == (cols["t"][k], cols["ft"][k], cols["y"][k])
+        assert now_ns == cols["timing/wake_ns"][k] == k * 10_000_000

@@ -63,6 +63,7 @@ def test_the_receive_process_counts_a_torn_read_and_keeps_its_sample() -> None:
     from hardware.device import NO_SAMPLE
 
     proc._sample = NO_SAMPLE
+    proc._version = -1
     proc._shared.write((1_000, 1), (3.0, 1.0, 0.5))
     first = proc.sample()
     assert (first.angle_deg, first.valid, first.recv_ns, first.seq) == (3.0, True, 1_000, 1)
@@ -142,7 +143,9 @@ def test_the_display_rows_rehearsal_reads_the_next_slot_and_writes_nothing() -> 
     assert list(rows.values[6:9]) == [0.06, 7.0, 8.0] and rows.ring.count == 7
 
 
-def test_the_receive_process_rehearsal_takes_no_sample_and_counts_no_torn_read() -> None:
+def test_the_receive_process_rehearsal_copies_the_newest_sample_and_counts_no_torn_read() -> None:
+    """The rehearsal takes the copy the tick then returns after checking one word; a newer
+    sample, or a writer half-way, is still seen by the tick's own read."""
     from hardware.device import NO_SAMPLE
 
     proc = ReceiverProcess.__new__(ReceiverProcess)  # the owner's read path, no child needed
@@ -152,11 +155,17 @@ def test_the_receive_process_rehearsal_takes_no_sample_and_counts_no_torn_read()
     proc._seen = 0
     proc.torn_reads = 0
     proc._sample = NO_SAMPLE
+    proc._version = -1
     proc._shared.write((1_000, 1), (3.0, 1.0, 0.5))
     proc.peek()
-    assert proc._sample is NO_SAMPLE and proc.torn_reads == 0
+    copied = proc._sample
+    assert (copied.seq, copied.angle_deg, copied.recv_ns) == (1, 3.0, 1_000)
+    assert proc.sample() is copied and proc.torn_reads == 0  # nothing newer: the copy
+    proc._shared.write((2_000, 2), (4.0, 1.0, 0.5))
+    assert proc.sample().angle_deg == 4.0  # newer than the rehearsal's copy: read
     proc._shared.begin_write()  # a writer half-way: a rehearsal is no read that failed
     proc.peek()
     assert proc.torn_reads == 0
+    assert proc.sample().seq == 2 and proc.torn_reads == 1  # the tick's own read is counted
     proc._shared.end_write()
-    assert proc.sample().seq == 1
+    assert proc.sample().seq == 2 and proc.torn_reads == 1

@@ -152,6 +152,11 @@ class RealtimeConfig:
     #: under SCHED_FIFO the margin grows up to this (and a quarter of the period) after
     #: sleeps that woke late, as an idle virtual CPU does; 0: a fixed margin
     fifo_spin_max_us: Annotated[int, Field(ge=0, le=50_000)] = 2500
+    #: under SCHED_FIFO the loop spins on its CPU for 150 ms before tick 0, finds where in
+    #: each millisecond the CPU is interrupted (a virtual machine's host does so every
+    #: 1 ms), and starts the deadlines' grid in the widest quiet stretch between
+    #: (app.loop.interference); the grid stays exact, only its start is chosen
+    deadline_phase: bool = True
     cpu_affinity: Annotated[
         tuple[Annotated[int, Field(ge=0, le=4095)], ...], Field(max_length=4096)
     ] = ()

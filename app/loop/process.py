@@ -23,12 +23,14 @@ import signal
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from multiprocessing.connection import Connection
 from typing import Any, Literal
 
 from app.errors import UserError
 from app.loop.clock import wait_design
+from app.loop.interference import PhasePlan, choose_phase, phase_start, probe_gaps
 from app.loop.ring import (
     H_GO,
     H_START_NS,
@@ -113,6 +115,8 @@ class LoopDone:
     missed: int
     #: reads of the stick's shared sample that found no consistent copy
     torn_reads: int = 0
+    #: where the deadlines' grid was started (app.loop.interference), for rt_deadline_phase
+    deadline_phase: str = ""
 
 
 @dataclass(frozen=True)
@@ -133,6 +137,22 @@ class _Args:
     cpus: CpuPlan | None
     #: the main process: the loop ends when it is gone (hardware.children.owner_alive)
     owner_pid: int
+
+
+#: how long the loop spins on its CPU before tick 0 to find the CPU's periodic interruptions
+_PROBE_NS = 150_000_000
+
+
+def _deadline_phase(parts: LoopParts, fifo: bool, now_ns: Callable[[], int]) -> PhasePlan:
+    """Where the deadlines' grid starts: between the CPU's periodic interruptions, when
+    the loop runs under SCHED_FIFO (only then does a spin see the CPU's own interruptions
+    rather than other programs) and ``realtime.deadline_phase`` is on."""
+    if not parts.realtime.deadline_phase:
+        return PhasePlan(None, 0, (), "off (realtime.deadline_phase: false)")
+    if not fifo:
+        return PhasePlan(None, 0, (), "not applied: without SCHED_FIFO")
+    gaps = probe_gaps(now_ns, _PROBE_NS)
+    return choose_phase(gaps, _PROBE_NS, 1_000_000_000 // parts.rate_hz)
 
 
 def _main(args: _Args, conn: Connection) -> None:
@@ -165,8 +185,9 @@ def _serve(args: _Args, conn: Connection) -> None:
         device.start()
         # after the device's processes and threads exist: they keep the CPUs inherited
         rt = apply_realtime(parts.realtime, args.cpus)
+        fifo = rt.report["policy"] == "SCHED_FIFO"
         wait = wait_design(
-            fifo=rt.report["policy"] == "SCHED_FIFO",
+            fifo=fifo,
             own_cpu=rt.own_cpu,
             rate_hz=parts.rate_hz,
             spin_margin_us=parts.spin_margin_us,
@@ -197,13 +218,14 @@ def _serve(args: _Args, conn: Connection) -> None:
 
         with gc_paused(collect=False):
             device.drain_stale()
-            start = clock.now_ns() + _START_LEAD_NS
+            phase = _deadline_phase(parts, fifo, clock.now_ns)
+            start = phase_start(clock.now_ns() + _START_LEAD_NS, phase.phase_ns)
             header[H_START_NS] = start
             header[H_STATE] = STATE_RUNNING
             ticks = run_ticks(task, sched, start, clock.now_ns, watch_parent, 64)
         header[H_STATE] = STATE_DONE
         torn = int(getattr(device, "torn_reads", 0))
-        conn.send(LoopDone(ticks, sched.overruns, sched.missed, torn))
+        conn.send(LoopDone(ticks, sched.overruns, sched.missed, torn, phase.reason))
     except BaseException as exc:  # report every failure to the main process, then stop
         header[H_STATE] = STATE_FAILED
         user = isinstance(exc, (DeviceError, UserError))
@@ -304,6 +326,8 @@ class LoopProcess:
                 msg = self._conn.recv()
                 if isinstance(msg, LoopDone):
                     self.summary = asdict(msg)
+                    if msg.deadline_phase:  # decided at GO, so it comes with the end
+                        self.realtime_report["deadline_phase"] = msg.deadline_phase
                 elif isinstance(msg, LoopError):
                     self.error = msg.text
                 timeout_s = 0.0

@@ -99,6 +99,7 @@ class TickRunner:
             w0 = work_clock()
             task.tick(tick)
             task.finish_tick(tick.index, work_clock() - w0)
+            task.hand_over()  # after the row: a simulated participant sees what it showed
             self.done = done = tick.index + 1
             if idle is not None and done % every == 0:
                 idle(tick.index)

@@ -111,6 +111,8 @@ class TrackingTask:
         )  # fmt: skip
         self._work = c[Col.WORK_NS]
         self._prepared: tuple[int, float, float, StepCoefficients] | None = None
+        #: what the last tick showed, for :meth:`hand_over`: (t, f_t, y, now_ns)
+        self._shown: tuple[float, float, float, int] | None = None
 
     def meas_time(self, mono_ns: int) -> float:
         """A monotonic time as measurement-clock seconds."""
@@ -202,7 +204,11 @@ class TrackingTask:
         _ = self.ce.peek(coeffs, u)  # computed, never kept
 
     def tick(self, tick: Tick, now_ns: int | None = None) -> None:
-        """Do tick ``tick.index``: read input, compute, write the row (work time excluded)."""
+        """Do tick ``tick.index``: read input, compute, write the row (work time excluded).
+
+        What the display showed goes to the input device in :meth:`hand_over`, after the
+        row is published.
+        """
         k = tick.index
         prepared = self._prepared
         if prepared is None or prepared[0] != k:  # no time before the deadline, or --fast
@@ -244,7 +250,20 @@ class TrackingTask:
         y = self.ce.y
         self._write_after(self.ring.slot(k), u, y, ft, tick.wake_ns, tick.missed, sample)
         self.ce.advance(coeffs, u)
-        self.device.observe(t, ft, y, tick.wake_ns if now_ns is None else now_ns)
+        self._shown = (t, ft, y, tick.wake_ns if now_ns is None else now_ns)
+
+    def hand_over(self) -> None:
+        """Give the input device what the display showed at the last tick.
+
+        Only a simulated participant uses it (:meth:`~hardware.device.InputDevice.observe`);
+        it shapes the next ticks' input, not this tick's row. So the runner calls it after
+        :meth:`finish_tick` has published the row, and a tick's work is the time from its
+        wake-up to its row, with or without a simulated stick.
+        """
+        shown = self._shown
+        if shown is not None:
+            self._shown = None
+            self.device.observe(*shown)
 
     def _write_after(
         self,
