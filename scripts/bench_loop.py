@@ -102,8 +102,9 @@ def tick_loop(clock_kind: str, rate: int, seconds: float, fifo: bool = False):
             task.tick(tick)
             task.finish_tick(tick.index, 0)
             k = tick.index
+            wo[k] = clock.now_ns() - w0  # to the row, as the loop counts it
+            task.hand_over()  # the simulated participant sees the tick
             dl[k], wk[k], ms[k] = tick.deadline_ns, tick.wake_ns, tick.missed
-            wo[k] = clock.now_ns() - w0
     device.stop()
     if rt is not None:
         rt.release()
