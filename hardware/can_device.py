@@ -506,6 +506,10 @@ class CanRoutedDevice(InputDevice):
         own = self._design.take_faults() if self._design is not None else []
         return [*self.inner.drain_faults(), *own, *self.device.drain_faults()]
 
+    def run_report(self) -> dict[str, float | str]:
+        # ``inner`` may live in the sender process: its design fetches the report
+        return self._design.report() if self._design is not None else self.inner.run_report()
+
 
 class _SendDesign(Protocol):
     """How a :class:`CanRoutedDevice` sends: one of :data:`SEND_DESIGNS`."""
@@ -516,6 +520,7 @@ class _SendDesign(Protocol):
     def warm(self) -> None: ...
     def rehearse(self) -> None: ...
     def take_faults(self) -> list[Fault]: ...
+    def report(self) -> dict[str, float | str]: ...
 
 
 class _ThreadSend:
@@ -563,6 +568,9 @@ class _ThreadSend:
 
     def take_faults(self) -> list[Fault]:
         return []
+
+    def report(self) -> dict[str, float | str]:
+        return self.routed.inner.run_report()
 
 
 class _ProcessSend:
@@ -612,6 +620,9 @@ class _ProcessSend:
 
     def take_faults(self) -> list[Fault]:
         return self.process.take_faults()
+
+    def report(self) -> dict[str, float | str]:
+        return self.process.report()
 
 
 #: the send designs by name: the one place a name becomes a design (``thread`` remains as

@@ -111,6 +111,14 @@ class InputDevice(ABC):
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:  # noqa: B027
         """What the screen shows at measurement time ``t`` (simulated participants only)."""
 
+    def run_report(self) -> dict[str, float | str]:
+        """What the device has to say about the run, for the record's attributes.
+
+        Called once after the last tick. A simulated participant says when and from which
+        cues it noticed the change (``sim_*``); a real device has nothing to add.
+        """
+        return {}
+
     def warm(self) -> None:  # noqa: B027 - optional hook
         """Touch what the next :meth:`latest` will read, without taking any input.
 

@@ -8,6 +8,7 @@ few shared words (no semaphore, which a killed process would leak).
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import pickle
@@ -132,8 +133,11 @@ def hand_over(inner: InputDevice, sender: StickSender, now_ns: int) -> None:
 
 
 #: the sender process's control words: stop (owner -> child), ready and failed (child ->
-#: owner), heartbeat (the child's monotonic time at its last frame)
-_C_STOP, _C_READY, _C_FAILED, _C_BEAT_NS = range(4)
+#: owner), heartbeat (the child's monotonic time at its last frame), the run report asked
+#: (owner -> child) and its length once written (child -> owner, -1 until then)
+_C_STOP, _C_READY, _C_FAILED, _C_BEAT_NS, _C_REPORT_ASK, _C_REPORT_LEN = range(6)
+#: room for ``inner.run_report()`` as JSON
+_REPORT_BYTES = 4096
 
 
 @dataclass(frozen=True)
@@ -149,16 +153,32 @@ class _SenderSpec:
     owner_pid: int  # handed over at start: a parent read later may already be init
 
 
-def _sender_main(spec: _SenderSpec, inner: InputDevice, rows: DisplayRows, ctl: Any) -> None:
+def _sender_main(
+    spec: _SenderSpec, inner: InputDevice, rows: DisplayRows, ctl: Any, report: Any
+) -> None:
     ignore_group_signals()
     name_process("trackexp-send")
     try:
-        _send_until_stopped(spec, inner, rows, ctl)
+        _send_until_stopped(spec, inner, rows, ctl, report)
     except Exception:  # the owner sees ``failed`` (or the process gone) and says so
         ctl[_C_FAILED] = 1
 
 
-def _send_until_stopped(spec: _SenderSpec, inner: InputDevice, rows: DisplayRows, ctl: Any) -> None:
+def _write_report(follower: _Follower, ctl: Any, report: Any) -> None:
+    """``inner``'s run report, once it has been stepped through every row pushed so far."""
+    until = time.monotonic() + 0.5
+    while follower.reader.pos < follower.rows.count[0] and time.monotonic() < until:
+        time.sleep(0.002)
+    text = json.dumps(follower.inner.run_report()).encode()
+    if len(text) > _REPORT_BYTES:
+        text = json.dumps({"sim_report": "too long for the sender's report"}).encode()
+    report[: len(text)] = text
+    ctl[_C_REPORT_LEN] = len(text)
+
+
+def _send_until_stopped(
+    spec: _SenderSpec, inner: InputDevice, rows: DisplayRows, ctl: Any, report: Any
+) -> None:
     if not owner_alive(spec.owner_pid):
         return  # the owner died while this process started: nobody to send for
     ctl[_C_BEAT_NS] = time.monotonic_ns()
@@ -167,11 +187,14 @@ def _send_until_stopped(spec: _SenderSpec, inner: InputDevice, rows: DisplayRows
     bus = open_bus(spec.interface, spec.channel, spec.bitrate, **opts)
     inner.start()
     try:
-        sender = StickSender(bus, prof, spec.period_s, feed=_Follower(inner, rows, ctl))
+        follower = _Follower(inner, rows, ctl)
+        sender = StickSender(bus, prof, spec.period_s, feed=follower)
         sender.start()
         ctl[_C_READY] = 1
         while not ctl[_C_STOP]:
-            time.sleep(0.05)
+            time.sleep(0.01)
+            if ctl[_C_REPORT_ASK] and ctl[_C_REPORT_LEN] < 0:
+                _write_report(follower, ctl, report)
             if not owner_alive(spec.owner_pid):  # the owner died without stopping us
                 break
         sender.stop()
@@ -198,7 +221,9 @@ class SenderProcess:
         ctx = mp.get_context("spawn")
         self.rows = DisplayRows(ctx)
         # shared words, no Event: a semaphore would leak when a process is killed
-        self._ctl = ctx.RawArray("q", 4)
+        self._ctl = ctx.RawArray("q", 6)
+        self._ctl[_C_REPORT_LEN] = -1
+        self._report = ctx.RawArray("c", _REPORT_BYTES)
         self._freeze_ns = round(freeze_s * 1e9)
         self._faults: list[Fault] = []
         self._died = False
@@ -212,6 +237,7 @@ class SenderProcess:
                 inner,
                 self.rows,
                 self._ctl,
+                self._report,
             ),
             name="trackexp-stick-sender",
             daemon=True,
@@ -271,6 +297,21 @@ class SenderProcess:
                 )
         else:
             self._frozen = False
+
+    def report(self, timeout_s: float = 1.0) -> dict[str, float | str]:
+        """``inner.run_report()`` from the process, after it has followed every row.
+
+        Empty when the process is gone or does not answer within ``timeout_s``.
+        """
+        ctl = self._ctl
+        ctl[_C_REPORT_ASK] = 1
+        until = time.monotonic() + timeout_s
+        while ctl[_C_REPORT_LEN] < 0:
+            if not self._proc.is_alive() or time.monotonic() > until:
+                return {}
+            time.sleep(0.005)
+        out: dict[str, float | str] = json.loads(bytes(self._report[: ctl[_C_REPORT_LEN]]))
+        return out
 
     def take_faults(self) -> list[Fault]:
         if not self._faults:

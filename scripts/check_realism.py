@@ -196,6 +196,49 @@ def _pearson(x: list[float], y: list[float]) -> float:
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
+#: the participant's cues in the order docs/realism.md lists them
+CUES = ("e", "de", "rms", "y", "u", "du")
+
+
+def print_cues(runs: list[dict[str, str]], sessions: Path) -> None:
+    """What the simulated participant's first detection came from (``sim_detect_cues``).
+
+    Per display and kind of press: the runs whose dwell *began* with each cue (the cue that
+    made it noticed), and the runs in which each cue was beyond its threshold at some tick
+    of the dwell. Records without ``sim_*`` (older ones) are left out.
+    """
+    cues_of: dict[str, str] = {}
+    for path in sessions.rglob("*.h5"):
+        if "_train_" not in path.name:
+            a = read_record(path, []).attrs
+            if "sim_detect_cues" in a:
+                cues_of["/".join(path.parts[-2:])] = str(a["sim_detect_cues"])
+    if not cues_of:
+        return
+    print("\nWhat the participant noticed the change from (its first detection; runs):")
+    print(f"  {'display / press':38s}  {'n':>3s}  first cue: " + " ".join(f"{c:>4s}" for c in CUES)
+          + "   any cue in the dwell: " + " ".join(f"{c:>4s}" for c in CUES))  # fmt: skip
+    for d in DISPLAYS:
+        for label, keep in (
+            ("TP press", lambda r: r["subject_category"] == "TP"),
+            ("early press, DYN12 (FP)", lambda r: _num(r, "G") > 0 and r["subject_category"] == "FP"),
+            ("press in a DYN1 run (FP)", lambda r: _num(r, "G") == 0 and r["subject_category"] == "FP"),
+        ):  # fmt: skip
+            # runs.csv names a record by participant folder and file, as its key here
+            sel = [
+                cues_of[key].split(",")
+                for r in runs
+                if r["display"] == d
+                and keep(r)
+                and cues_of.get(key := "/".join(Path(r["record"]).parts[-2:]))
+            ]
+            first = [sum(1 for c in sel if c[0] == q) for q in CUES]
+            anyc = [sum(1 for c in sel if q in c) for q in CUES]
+            print(f"  {d + ', ' + label:38s}  {len(sel):3d}  first cue: "
+                  + " ".join(f"{n:4d}" for n in first)
+                  + "   any cue in the dwell: " + " ".join(f"{n:4d}" for n in anyc))  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="work folder (default: a temp dir)")
@@ -436,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         widths = [max(len(str(x[i])) for x in (*rows, header)) for i in range(5)]
         for row in (header, *rows):
             print("  ".join(str(c).ljust(widths[i]) for i, c in enumerate(row)))
+    print_cues(runs, sessions)
     n_runs = sum(1 for p in sessions.rglob("*.h5") if "_train_" not in p.name)
     print(
         f"\n{met} of {total} targets met. {args.participants} participants, {n_runs} runs "

@@ -89,6 +89,9 @@ class _Source(InputDevice):
         if t == 1.0:
             self._edges.append(ButtonEdge(True, now_ns, t))
 
+    def run_report(self) -> dict[str, float | str]:
+        return {"sim_rows": float(self._s.seq), "sim_last_t": self._s.device_ts}
+
 
 @pytest.mark.slow
 def test_sender_in_its_own_process_reaches_the_polled_receiver() -> None:
@@ -113,6 +116,24 @@ def test_sender_in_its_own_process_reaches_the_polled_receiver() -> None:
         assert not any(t.name.startswith("can-") for t in threading.enumerate())
     finally:
         dev.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sender", ["thread", "process"])
+def test_the_run_report_comes_from_the_source_after_every_row(sender: str) -> None:
+    # with the sender in a process of its own the source lives there: its account of the
+    # run (a simulated participant's detection, sim_*) is fetched from it, once it has been
+    # stepped through every row the loop handed over
+    dev = CanRoutedDevice(_Source(), "lab", device_period_s=0.01, sender=sender, receive="poll")
+    dev.start()
+    try:
+        n = 500
+        for k in range(n):
+            dev.observe(0.01 * (k + 1), 1.0, 0.0, time.monotonic_ns())
+        assert dev.run_report() == {"sim_rows": float(n), "sim_last_t": pytest.approx(0.01 * n)}
+    finally:
+        dev.stop()
+    assert _Source().run_report()["sim_rows"] == 0.0
 
 
 def _sent_on_the_network() -> int:

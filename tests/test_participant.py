@@ -196,8 +196,9 @@ def test_pursuit_notices_a_fast_change_sooner() -> None:
     _fly(comp, 100.0)
     _fly(purs, 100.0)
     # with e, de/dt and u thresholds out of reach only the pursuit model mismatch can fire
-    assert comp.press_time is None
+    assert comp.press_time is None and comp.detected_cues == ()
     assert purs.detected_at is not None and 35.0 < purs.detected_at < 38.0
+    assert purs.detected_cues == ("y",)
 
 
 def test_the_own_stick_alone_reveals_the_change() -> None:
@@ -208,6 +209,7 @@ def test_the_own_stick_alone_reveals_the_change() -> None:
     moved = _participant("compensatory", 100.0, traits)
     _fly(moved, 100.0, run_in=10.0)
     assert moved.detected_at is not None and 35.0 < moved.detected_at < 45.0
+    assert moved.detected_cues and set(moved.detected_cues) <= {"u", "du"}
     still = _participant("compensatory", 0.0, traits)
     _fly(still, 0.0, run_in=10.0)
     assert still.press_time is None
@@ -263,6 +265,7 @@ def test_a_sustained_larger_error_alone_reveals_the_change() -> None:
     moved = _participant("compensatory", 2.94, traits)
     _fly(moved, 2.94, run_in=10.0)
     assert moved.detected_at is not None and 35.0 < moved.detected_at < 45.0
+    assert moved.detected_cues == ("rms",)
     still = _participant("compensatory", 0.0, traits)
     _fly(still, 0.0, run_in=10.0)
     assert still.press_time is None
@@ -384,3 +387,22 @@ def test_build_pilot_from_configuration() -> None:
     sched = build_pilot(var, 2.94, 1, 100.0, 1, "compensatory")
     assert sched.press_time == var.M_s + var.pilot.dM_s
     assert sched.p1.Kp == pytest.approx(var_pilot(*DYN1_EXPERIMENT, *VAR_DYN1).Kp)
+
+
+def test_the_record_says_when_and_from_what_the_participant_noticed(tmp_path) -> None:
+    # a fast run of the simulated participant: the record keeps its own account of the
+    # detection beside the press the analysis sees (press = noticed + reaction time)
+    from app.record.hdf5 import read_record
+    from tests.conftest import cli, run_args
+
+    cli(*run_args(tmp_path, display="pursuit", G="100", fast=True, extra=["--participant", "04"]))
+    (path,) = tmp_path.glob("*.h5")
+    rec = read_record(path, ["events/button_press_t"])
+    a = rec.attrs
+    assert a["sim_detection"] == "perceived"
+    detected = float(a["sim_detected_s"])
+    cues = str(a["sim_detect_cues"]).split(",")
+    assert cues and set(cues) <= {"e", "de", "rms", "y", "u", "du"}
+    press = float(rec["events/button_press_t"][0])
+    # the press edge is seen on the next device sample after the pilot's press time
+    assert press == pytest.approx(detected + float(a["sim_reaction_time_s"]), abs=0.011)

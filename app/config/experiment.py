@@ -112,6 +112,9 @@ class PilotConfig:
     detect_k_e: Annotated[float, Field(gt=0, le=100)] = 3.6
     detect_k_de: Annotated[float, Field(gt=0, le=100)] = 4.5
     detect_k_spread: Annotated[float, Field(ge=0, le=100)] = 0.4
+    #: pursuit only: the e threshold times this (e is the distance between two moving
+    #: symbols, not one symbol's distance from a fixed centre; docs/realism.md)
+    detect_k_e_pursuit: Annotated[float, Field(gt=0, le=100)] = 1.15
     #: pursuit only: threshold on the mismatch between the seen rate of y and the rate the
     #: participant's internal DYN1 model predicts from its stick (fraction of the seen rate's
     #: running RMS), mean and spread between participants

@@ -24,7 +24,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, Literal
 
@@ -117,6 +117,8 @@ class LoopDone:
     torn_reads: int = 0
     #: where the deadlines' grid was started (app.loop.interference), for rt_deadline_phase
     deadline_phase: str = ""
+    #: the input device's account of the run (``InputDevice.run_report``)
+    device_report: dict[str, float | str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -225,7 +227,9 @@ def _serve(args: _Args, conn: Connection) -> None:
             ticks = run_ticks(task, sched, start, clock.now_ns, watch_parent, 64)
         header[H_STATE] = STATE_DONE
         torn = int(getattr(device, "torn_reads", 0))
-        conn.send(LoopDone(ticks, sched.overruns, sched.missed, torn, phase.reason))
+        conn.send(
+            LoopDone(ticks, sched.overruns, sched.missed, torn, phase.reason, device.run_report())
+        )
     except BaseException as exc:  # report every failure to the main process, then stop
         header[H_STATE] = STATE_FAILED
         user = isinstance(exc, (DeviceError, UserError))

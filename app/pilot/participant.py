@@ -372,6 +372,10 @@ class DetectionSettings:
         per s]; 0: any. A faster transition is left to the adaptation after the press.
     rms_window_s : float
         Time constant [s] of the exponential window of the sustained-error cue (``k_rms``).
+    k_e_pursuit : float
+        Pursuit: the participant's ``k_e`` times this. There ``e`` is not on the screen as
+        one symbol's distance from a fixed centre but as the distance between two moving
+        ones, judged less sharply.
     """
 
     perceived: bool = True
@@ -391,6 +395,7 @@ class DetectionSettings:
     implicit_tau_s: float = 2.0
     implicit_rate_per_s: float = 0.1
     rms_window_s: float = 2.0
+    k_e_pursuit: float = 1.15
 
 
 class SimulatedParticipant(SimulatedPilot):
@@ -484,6 +489,9 @@ class SimulatedParticipant(SimulatedPilot):
         self._rearm = -math.inf
         self._adapted = False
         self._detected_t: float | None = None
+        self._cues_now: list[str] = []
+        self._dwell_cues: list[str] = []
+        self._detected_cues: tuple[str, ...] = ()
         self._ep = 0.0
         self._yp = 0.0
         self._vhat = 0.0
@@ -520,6 +528,16 @@ class SimulatedParticipant(SimulatedPilot):
     def detected_at(self) -> float | None:
         """When the participant noticed the change [s], None so far."""
         return self._detected_t
+
+    @property
+    def detected_cues(self) -> tuple[str, ...]:
+        """The cues beyond their thresholds while the first detection's dwell lasted.
+
+        In the order each first crossed: ``e``, ``de`` (its rate), ``rms`` (the sustained
+        error), ``y`` (pursuit: the seen y-rate against the internal model's), ``u`` and
+        ``du`` (the own stick and its rate). Empty until a detection (and when scheduled).
+        """
+        return self._detected_cues
 
     @property
     def press_time(self) -> float | None:
@@ -566,23 +584,35 @@ class SimulatedParticipant(SimulatedPilot):
         if not self._adapted and t >= max(d.arm_s, self._rearm) and self._n_seen * dt >= d.learn_s:
             tr = self.traits
             ke = tr.k_e * math.sqrt(self._ms_e)
+            if self.display == "pursuit":
+                ke *= d.k_e_pursuit
             kd = tr.k_de * math.sqrt(self._ms_de)
             ky = tr.k_y * math.sqrt(self._ms_v)
-            felt = d.proprioception and (
-                abs(up_new) > tr.k_u * math.sqrt(self._ms_u)
-                or abs(du) > tr.k_du * math.sqrt(self._ms_du)
-            )
-            seen = (
-                abs(ep_new) > ke
-                or abs(de) > kd
-                or self._ms_short > tr.k_rms * tr.k_rms * self._ms_e
-            )
-            if seen or (mismatch > ky > 0.0) or felt:
+            cues = self._cues_now
+            cues.clear()
+            if abs(ep_new) > ke:
+                cues.append("e")
+            if abs(de) > kd:
+                cues.append("de")
+            if self._ms_short > tr.k_rms * tr.k_rms * self._ms_e:
+                cues.append("rms")
+            if mismatch > ky > 0.0:
+                cues.append("y")
+            if d.proprioception:
+                if abs(up_new) > tr.k_u * math.sqrt(self._ms_u):
+                    cues.append("u")
+                if abs(du) > tr.k_du * math.sqrt(self._ms_du):
+                    cues.append("du")
+            if cues:
                 # a deviation is noticed once it has lasted dwell_s, not at a single peak
                 if self._exceed_since is None:
                     self._exceed_since = t
+                    self._dwell_cues = []
+                self._dwell_cues.extend(c for c in cues if c not in self._dwell_cues)
                 if t - self._exceed_since >= d.dwell_s - 1e-9:
                     self._exceed_since = None
+                    if self._detected_t is None:
+                        self._detected_cues = tuple(self._dwell_cues)
                     self._press_at(t, t + self._rt)
             else:
                 self._exceed_since = None

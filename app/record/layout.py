@@ -281,6 +281,13 @@ ATTR_INFO: dict[str, tuple[str, str]] = {
         "",
         "real-time settings the loop process got (scheduler, priority, CPU placement, spin)",
     ),
+    "sim_*": (
+        "",
+        "the simulated participant's own account (simulated stick only): sim_detected_s, when "
+        "it noticed the change (NaN: never); sim_detect_cues, the cues beyond their thresholds "
+        "while that detection's dwell lasted (e, de, rms, y, u, du; docs/realism.md); "
+        "sim_reaction_time_s; sim_detection (perceived or scheduled)",
+    ),
     "lsl_stream": ("", "name of the LSL marker outlet (present with --lsl)"),
     "lsl_state_stream": ("", "name of the LSL state outlet (present with --lsl-state)"),
     "lsl_source_id": ("", "LSL source_id of the outlets"),

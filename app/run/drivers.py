@@ -102,6 +102,10 @@ class RunDriver(Protocol):
     def torn_reads(self) -> int:
         """Reads of the stick's shared sample that gave "no sample" (see hardware.shm)."""
 
+    @property
+    def device_report(self) -> dict[str, float | str]:
+        """The input device's own account of the run (``InputDevice.run_report``)."""
+
     def abandon(self) -> None:
         """Stop at once, nothing more recorded (the display died; the process ends)."""
 
@@ -154,6 +158,7 @@ class VirtualClockDriver:
         self._runner: TickRunner | None = None
         self._rec: Recorder | None = None
         self._writer: RecordWriter | None = None
+        self.device_report: dict[str, float | str] = {}
 
     def prepare(self) -> None:
         try:
@@ -211,6 +216,8 @@ class VirtualClockDriver:
     def end(self) -> None:
         assert self._rec is not None
         self._rec.drain()
+        if self._device is not None:
+            self.device_report = self._device.run_report()
 
     def frame_options(self) -> FrameOptions:
         # unpaced, and each flip logged on the loop's clock at the rate it is drawn
@@ -334,6 +341,10 @@ class ProcessDriver:
     @property
     def torn_reads(self) -> int:
         return int(self._lp.summary.get("torn_reads", 0)) if self._lp is not None else 0
+
+    @property
+    def device_report(self) -> dict[str, float | str]:
+        return dict(self._lp.summary.get("device_report", {})) if self._lp is not None else {}
 
     def abandon(self) -> None:
         self.stop()

@@ -415,6 +415,8 @@ class RunOutcome:
     torn_reads: int = 0
     #: CPU time the hypervisor took from this machine during the run (ms, NaN: unknown)
     steal_ms: float = math.nan
+    #: the input device's account of the run (``sim_*`` of a simulated participant)
+    device: dict[str, float | str] = field(default_factory=dict)
 
 
 def _phases(
@@ -516,6 +518,7 @@ def _phases(
             overruns=driver.overruns,
             torn_reads=driver.torn_reads,
             steal_ms=steal,
+            device=driver.device_report,
         )
         result = _finish(outcome)
         reserve_used, writer = writer.reserve_used, None
@@ -614,6 +617,7 @@ def _finish(o: RunOutcome) -> RunResult:
         steal_ms=o.steal_ms,
         disk_reserve_used=o.writer.reserve_used,
         **{f"rt_{k}": v for k, v in o.realtime.items()},
+        **o.device,
     )
     path = o.writer.finish(final_attrs)
     return RunResult(

@@ -123,6 +123,7 @@ def build_pilot(
             implicit_tau_s=pc.implicit_tau_s,
             implicit_rate_per_s=pc.implicit_rate_per_s,
             rms_window_s=pc.rms_window_s,
+            k_e_pursuit=pc.detect_k_e_pursuit,
         ),
         feedforward=FeedforwardSettings(
             pc.feedforward_gain, pc.feedforward_delay_s, pc.feedforward_filter_s
@@ -165,6 +166,19 @@ class SimulatedStick(InputDevice):
 
     def latest(self, now_ns: int) -> StickSample:
         return self._sample
+
+    def run_report(self) -> dict[str, float | str]:
+        pilot = self.pilot
+        if not isinstance(pilot, SimulatedParticipant):
+            return {}
+        # why the simulated participant pressed: the analysis sees only the press
+        detected = pilot.detected_at
+        return {
+            "sim_detected_s": math.nan if detected is None else float(detected),
+            "sim_detect_cues": ",".join(pilot.detected_cues),
+            "sim_reaction_time_s": pilot.reaction_time_s,
+            "sim_detection": "perceived" if pilot.detection.perceived else "scheduled",
+        }
 
     def drain_edges(self) -> list[ButtonEdge]:
         edges, self._edges = self._edges, []
@@ -222,6 +236,9 @@ class CodecQuantizedStick(InputDevice):
 
     def observe(self, t: float, ft_deg: float, y_deg: float, now_ns: int) -> None:
         self.inner.observe(t, ft_deg, y_deg, now_ns)
+
+    def run_report(self) -> dict[str, float | str]:
+        return self.inner.run_report()
 
 
 def simulated_device(
