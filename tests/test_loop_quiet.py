@@ -714,7 +714,12 @@ def test_a_real_time_run_records_the_scheduling_it_got_and_says_it_plainly(
     with h5py.File(path) as f:
         attrs = {k: str(v) for k, v in f.attrs.items() if k.startswith("rt_")}
         deadlines = f["timing/deadline_ns"][:]
+        sim = {k: v for k, v in f.attrs.items() if k.startswith("sim_")}
     assert "Traceback" not in p.stderr
+    # the simulated participant's own account, from the sender process via the loop's
+    # LoopDone: a 1 s DYN1 run is over before it has learnt its spread, so nothing noticed
+    assert sim["sim_detection"] == "perceived" and sim["sim_detect_cues"] == ""
+    assert math.isnan(sim["sim_detected_s"]) and 0.05 < sim["sim_reaction_time_s"] < 5.0
     if fifo == "auto" and attrs["rt_policy"] == "SCHED_FIFO":
         assert fifo_permission()[0] and NO_RT_NOTICE not in p.stderr and "rt_notice" not in attrs
         assert attrs["rt_wait_design"].startswith("SCHED_FIFO: sleep, then spin")
