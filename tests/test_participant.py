@@ -191,7 +191,8 @@ def test_pursuit_notices_a_fast_change_sooner() -> None:
     traits = ParticipantTraits(
         k_e=50.0, k_de=50.0, reaction_time_s=0.8, k_y=2.0, k_u=50.0, k_du=50.0
     )
-    comp = _participant("compensatory", 100.0, traits)
+    blind = DetectionSettings(k_y_compensatory=0.0)
+    comp = _participant("compensatory", 100.0, traits, detection=blind)
     purs = _participant("pursuit", 100.0, traits)
     _fly(comp, 100.0)
     _fly(purs, 100.0)
@@ -199,6 +200,24 @@ def test_pursuit_notices_a_fast_change_sooner() -> None:
     assert comp.press_time is None and comp.detected_cues == ()
     assert purs.detected_at is not None and 35.0 < purs.detected_at < 38.0
     assert purs.detected_cues == ("y",)
+
+
+def test_compensatory_sees_the_ce_answer_its_stick_differently() -> None:
+    # the same internal-model cue on what the compensatory display shows, -e = y - f_t,
+    # its threshold raised by k_y_compensatory (the forcing's own rate is noise to it):
+    # with every other cue out of reach it notices a step of the CE, and not a DYN1 run
+    traits = ParticipantTraits(
+        k_e=50.0, k_de=50.0, reaction_time_s=0.8, k_y=2.0, k_u=50.0, k_du=50.0
+    )
+    seeing = DetectionSettings(k_y_compensatory=1.8)
+    assert DetectionSettings().k_y_compensatory == 1.8  # the configuration's default
+    comp = _participant("compensatory", 100.0, traits, detection=seeing)
+    _fly(comp, 100.0, run_in=10.0)
+    assert comp.detected_at is not None and 35.0 < comp.detected_at < 38.0
+    assert comp.detected_cues == ("y",)
+    still = _participant("compensatory", 0.0, traits, detection=seeing)
+    _fly(still, 0.0, run_in=10.0)
+    assert still.press_time is None and still.detected_cues == ()
 
 
 def test_the_own_stick_alone_reveals_the_change() -> None:
@@ -373,6 +392,10 @@ def test_build_pilot_from_configuration() -> None:
     # the participant's knobs are configuration: the detection settings come from it
     d = pilot.detection
     assert (d.dwell_s, d.learn_s, d.learn_skip_s) == (pc.dwell_s, pc.learn_s, pc.learn_skip_s)
+    assert (d.k_e_pursuit, d.k_y_compensatory) == (
+        pc.detect_k_e_pursuit,
+        pc.detect_k_y_compensatory,
+    )
     assert (d.implicit_tau_s, d.implicit_rate_per_s, d.rms_window_s) == (
         pc.implicit_tau_s,
         pc.implicit_rate_per_s,

@@ -120,6 +120,9 @@ class PilotConfig:
     #: running RMS), mean and spread between participants
     detect_k_y: Annotated[float, Field(gt=0, le=100)] = 1.8
     detect_k_y_spread: Annotated[float, Field(ge=0, le=100)] = 0.3
+    #: compensatory: the same cue on the seen -e = y - f_t, its threshold k_y times this
+    #: (0: not watched)
+    detect_k_y_compensatory: Annotated[float, Field(ge=0, le=100)] = 1.8
     #: reaction time from noticing to pressing: population mean and spread between
     #: participants [s], per-run coefficient of variation (lognormal)
     reaction_time_s: Annotated[float, Field(gt=0, le=60)] = 0.5

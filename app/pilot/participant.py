@@ -376,6 +376,12 @@ class DetectionSettings:
         Pursuit: the participant's ``k_e`` times this. There ``e`` is not on the screen as
         one symbol's distance from a fixed centre but as the distance between two moving
         ones, judged less sharply.
+    k_y_compensatory : float
+        Compensatory: watch the same internal-model cue as in pursuit on what this display
+        shows of the CE, ``-e = y - f_t``, with the threshold ``k_y`` times this (the
+        forcing's own rate, unknown to the participant, is noise to it); 0: not watched.
+        The seed's Discussion: in slow transitions its participants felt the CE answer
+        their stick differently (the growing effort and lag between ``u`` and ``y``).
     """
 
     perceived: bool = True
@@ -396,6 +402,7 @@ class DetectionSettings:
     implicit_rate_per_s: float = 0.1
     rms_window_s: float = 2.0
     k_e_pursuit: float = 1.15
+    k_y_compensatory: float = 1.8
 
 
 class SimulatedParticipant(SimulatedPilot):
@@ -555,7 +562,11 @@ class SimulatedParticipant(SimulatedPilot):
         # the error's power over the last seconds: a sustained larger error, not a peak
         self._ms_short += dt / (d.rms_window_s + dt) * (ep_new * ep_new - self._ms_short)
         mismatch = 0.0
-        if self.display == "pursuit":
+        watch_y = self.display == "pursuit" or d.k_y_compensatory > 0.0
+        if watch_y:
+            if self.display != "pursuit":
+                # compensatory: only -e = y - f_t is seen; the forcing's rate is the noise
+                y = -e
             # y is on the screen: its seen rate against the rate the internal model (DYN1
             # until adapted) predicts from the participant's own stick, anchored to the seen
             # one so that only a recent mismatch counts; the perceptual lag is applied to
@@ -588,6 +599,8 @@ class SimulatedParticipant(SimulatedPilot):
                 ke *= d.k_e_pursuit
             kd = tr.k_de * math.sqrt(self._ms_de)
             ky = tr.k_y * math.sqrt(self._ms_v)
+            if self.display != "pursuit":
+                ky *= d.k_y_compensatory
             cues = self._cues_now
             cues.clear()
             if abs(ep_new) > ke:

@@ -124,6 +124,7 @@ def build_pilot(
             implicit_rate_per_s=pc.implicit_rate_per_s,
             rms_window_s=pc.rms_window_s,
             k_e_pursuit=pc.detect_k_e_pursuit,
+            k_y_compensatory=pc.detect_k_y_compensatory,
         ),
         feedforward=FeedforwardSettings(
             pc.feedforward_gain, pc.feedforward_delay_s, pc.feedforward_filter_s
