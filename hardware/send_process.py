@@ -192,7 +192,7 @@ def _send_until_stopped(
         sender.start()
         ctl[_C_READY] = 1
         while not ctl[_C_STOP]:
-            time.sleep(0.01)
+            time.sleep(0.05)  # few wake-ups while the run goes on; the report waits for it
             if ctl[_C_REPORT_ASK] and ctl[_C_REPORT_LEN] < 0:
                 _write_report(follower, ctl, report)
             if not owner_alive(spec.owner_pid):  # the owner died without stopping us

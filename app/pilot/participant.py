@@ -463,6 +463,8 @@ class SimulatedParticipant(SimulatedPilot):
         self.feedforward = feedforward
         self.display = display
         self.ce_transition = ce_transition
+        # the internal-model cue: y itself in pursuit, the seen -e in compensatory
+        self._watch_y = display == "pursuit" or detection.k_y_compensatory > 0.0
         # each internal-model element on its own sigmoid: 1/K_c and w_b/K_c
         self._ffm1 = (1.0 / ce_model1[0], ce_model1[1] / ce_model1[0])
         self._ffm2 = (1.0 / ce_model2[0], ce_model2[1] / ce_model2[0])
@@ -562,8 +564,7 @@ class SimulatedParticipant(SimulatedPilot):
         # the error's power over the last seconds: a sustained larger error, not a peak
         self._ms_short += dt / (d.rms_window_s + dt) * (ep_new * ep_new - self._ms_short)
         mismatch = 0.0
-        watch_y = self.display == "pursuit" or d.k_y_compensatory > 0.0
-        if watch_y:
+        if self._watch_y:
             if self.display != "pursuit":
                 # compensatory: only -e = y - f_t is seen; the forcing's rate is the noise
                 y = -e
