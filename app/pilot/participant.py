@@ -463,8 +463,13 @@ class SimulatedParticipant(SimulatedPilot):
         self.feedforward = feedforward
         self.display = display
         self.ce_transition = ce_transition
-        # the internal-model cue: y itself in pursuit, the seen -e in compensatory
-        self._watch_y = display == "pursuit" or detection.k_y_compensatory > 0.0
+        # what the display shows decides the cues once: the internal-model cue on y itself
+        # in pursuit, on the seen -e in compensatory; each display's threshold factors
+        pursuit = display == "pursuit"
+        self._y_is_error = not pursuit
+        self._watch_y = pursuit or detection.k_y_compensatory > 0.0
+        self._ke_mult = detection.k_e_pursuit if pursuit else 1.0
+        self._ky_mult = 1.0 if pursuit else detection.k_y_compensatory
         # each internal-model element on its own sigmoid: 1/K_c and w_b/K_c
         self._ffm1 = (1.0 / ce_model1[0], ce_model1[1] / ce_model1[0])
         self._ffm2 = (1.0 / ce_model2[0], ce_model2[1] / ce_model2[0])
@@ -565,7 +570,7 @@ class SimulatedParticipant(SimulatedPilot):
         self._ms_short += dt / (d.rms_window_s + dt) * (ep_new * ep_new - self._ms_short)
         mismatch = 0.0
         if self._watch_y:
-            if self.display != "pursuit":
+            if self._y_is_error:
                 # compensatory: only -e = y - f_t is seen; the forcing's rate is the noise
                 y = -e
             # y is on the screen: its seen rate against the rate the internal model (DYN1
@@ -595,13 +600,9 @@ class SimulatedParticipant(SimulatedPilot):
             return  # the fade-in: nothing to learn from yet
         if not self._adapted and t >= max(d.arm_s, self._rearm) and self._n_seen * dt >= d.learn_s:
             tr = self.traits
-            ke = tr.k_e * math.sqrt(self._ms_e)
-            if self.display == "pursuit":
-                ke *= d.k_e_pursuit
+            ke = tr.k_e * math.sqrt(self._ms_e) * self._ke_mult
             kd = tr.k_de * math.sqrt(self._ms_de)
-            ky = tr.k_y * math.sqrt(self._ms_v)
-            if self.display != "pursuit":
-                ky *= d.k_y_compensatory
+            ky = tr.k_y * math.sqrt(self._ms_v) * self._ky_mult
             cues = self._cues_now
             cues.clear()
             if abs(ep_new) > ke:
