@@ -69,8 +69,13 @@ def true_phase_margin(Kc, wb, Kp, Ke) -> np.ndarray:
 def simulate(
     G: float, M: float = 35.0, dM: float = 1.0, vaf: float = 100.0, seed: int = 1,
     run_in_s: float = 10.0, end_s: float = 50.0, constant: bool = False,
+    tau_e_after: float = TAU_E,
 ) -> dict[str, np.ndarray]:  # fmt: skip
-    """``t, ft, e, u, y, Kc, wb`` at 100 Hz and the truth at those samples."""
+    """``t, ft, e, u, y, Kc, wb`` at 100 Hz and the truth at those samples.
+
+    ``tau_e_after``: the delay after the change (it moves on the pilot's sigmoid, as the
+    seed's VAR rules have it: longer for DYN2); the truth then has ``tau_e`` too.
+    """
     fine = 10
     dt = 0.01 / fine
     n = round((run_in_s + end_s) / dt)
@@ -95,8 +100,10 @@ def simulate(
         n1[k] = a * n1[k - 1] + (1 - a) * nz[k]
         n2[k] = a * n2[k - 1] + (1 - a) * n1[k]
 
+    tau_t = TAU_E + (tau_e_after - TAU_E) * sig(t, 0.0 if constant else G, M + dM)
+    delays = np.round(tau_t / dt).astype(int)
+
     def loop(f: np.ndarray, rem: np.ndarray) -> dict[str, np.ndarray]:
-        d = round(TAU_E / dt)
         e = np.zeros(n)
         ed = np.zeros(n)
         u = np.zeros(n)
@@ -108,7 +115,7 @@ def simulate(
         for k in range(n):
             e[k] = f[k] - yy
             ed[k] = fd[k] - yd
-            j = k - d
+            j = k - delays[k]
             inp = Kp[k] * e[j] + Ke[k] * ed[j] if j >= 0 else 0.0
             v += dt * (W_NM**2 * (inp - x) - 2 * Z_NM * W_NM * v)
             x += dt * v
@@ -131,7 +138,9 @@ def simulate(
     out = {k: of[k] + scale * on[k] for k in of}
     sl = slice(0, n, fine)
     res = {k: v[sl] for k, v in out.items()}
+    res["n"] = scale * n2[sl]  # the remnant added to u (for the Cramer-Rao bound)
     res.update(t=np.round(t[sl], 6), ft=ft[sl], **{k: v[sl] for k, v in tr.items()})
+    res["tau_e"] = tau_t[sl]
     return res
 
 
@@ -206,12 +215,12 @@ def metrics(result, sim: dict[str, np.ndarray]) -> dict[str, float]:
         centre = half_change_time(t, kp)[2]
     except RuntimeError:  # no sigmoid in the estimates (a constant pilot)
         centre = math.nan
-    # the levels: fitted at the forcing lines, after: from the change's end seen in the data
-    after = sim["t"] >= result.roi["after_from_s"]
+    # the levels of the transition fit: the pilot's gain before and the one it ends at
     steady = (sim["t"] >= 0) & (sim["t"] < 30)
     return {
         "before_rel": float(np.median(kp[pre]) / np.median(true_kp[pre]) - 1),
-        "after_rel": float(result.roi["Kp_after"] / np.median(sim["Kp"][after]) - 1),
+        "after_rel": float(result.roi["Kp_after"] / sim["Kp"][-1] - 1),
+        "after_se_rel": float(result.roi["Kp_after_se"] / sim["Kp"][-1]),
         "after_rel_sliding": float(np.median(kp[post]) / np.median(true_kp[post]) - 1),
         "before_level_rel": float(result.roi["Kp_before"] / np.median(sim["Kp"][steady]) - 1),
         "after_from_s": float(result.roi["after_from_s"]),
@@ -220,4 +229,99 @@ def metrics(result, sim: dict[str, np.ndarray]) -> dict[str, float]:
         "roi_start_s": float(result.roi["roi_start_s"]),
         "window_s": float(result.rows[0]["window_s"]),
         "kp_se_median": float(np.median([r["K_p_se"] for r in result.rows])),
+    }
+
+
+def cramer_rao_after(sim: dict[str, np.ndarray], G: float, M: float, dM: float) -> float:
+    """Cramer-Rao bound on ``sd(K_p after) / K_p after`` for one simulated record.
+
+    The model is the transition fit's (four levels, the pilot's centre and rate, ``tau_e,
+    w_nm, zeta_nm``), evaluated at the truth; the remnant's spectrum is the true one (an
+    AR(12) fitted to the remnant actually added, ``sim["n"]``); the information is that of
+    the prediction errors given the measured error (the direct approach in closed loop).
+    Written here with scipy's FOH discretisation, independently of the application.
+    """
+    from scipy.signal import cont2discrete, lfilter
+
+    fs = 100.0
+    t, e = sim["t"], sim["e"]
+    ed = np.gradient(e, 1 / fs)
+    meas = t >= 0
+
+    def model(th: np.ndarray) -> np.ndarray:
+        kp0, kp1, ke0, ke1, c, lr, tau, w, z = th
+        d = tau * fs
+        k, f = int(d), d - int(d)
+        s = 1 / (1 + np.exp(-np.clip(math.exp(lr) * (t - c), -500, 500)))
+
+        def delay(x: np.ndarray) -> np.ndarray:
+            out = np.zeros_like(x)
+            out[k:] = (1 - f) * x[: x.size - k]
+            out[k + 1 :] += f * x[: x.size - k - 1]
+            return out
+
+        inp = (kp0 + (kp1 - kp0) * s) * delay(e) + (ke0 + (ke1 - ke0) * s) * delay(ed)
+        num, den, _ = cont2discrete(([w * w], [1, 2 * z * w, w * w]), 1 / fs, method="foh")
+        return lfilter(np.ravel(num), den, inp)[meas]
+
+    th = np.array([PILOT1[0], PILOT2[0], PILOT1[1], PILOT2[1], M + dM,
+                   math.log(G), TAU_E, W_NM, Z_NM])  # fmt: skip
+    noise = sim["n"][meas]
+    p = 12
+    lags = np.column_stack([noise[p - j - 1 : noise.size - j - 1] for j in range(p)])
+    a = np.linalg.lstsq(lags, noise[p:], rcond=None)[0]
+    A = np.concatenate(([1.0], -a))
+    s2 = float(np.var(lfilter(A, [1.0], noise)[p:]))
+    cols = []
+    for i in range(th.size):
+        h = 1e-5 * max(abs(th[i]), 1e-2)
+        up, dn = th.copy(), th.copy()
+        up[i] += h
+        dn[i] -= h
+        cols.append(lfilter(A, [1.0], (model(up) - model(dn)) / (2 * h))[p:])
+    J = np.column_stack(cols)
+    cov = np.linalg.inv(J.T @ J / s2)
+    return float(math.sqrt(cov[1, 1]) / PILOT2[0])
+
+
+def known_answer(
+    G: float, vaf: float, seed: int, folder: str | Path, tau_e_after: float = TAU_E
+) -> dict[str, float]:
+    """One known-answer run of ``identify --time-varying``: simulate, write, identify, score.
+
+    The tests' design (``M = 35 s``, the pilot's centre 2 s later, press at 42 s); errors of
+    the half-change time [s], ``K_p`` before (sliding windows) and after (the transition
+    fit) [%], the after level's standard error and Cramer-Rao bound [%], and the data ROI
+    start against the true one [s]; whether BIC let the delay move and the delay after.
+    """
+    from app.identify.timevarying import TVOptions, identify_record_tv
+
+    M, dM, press = 35.0, 2.0, 42.0
+    sim = simulate(G, M=M, dM=dM, vaf=vaf, seed=seed, tau_e_after=tau_e_after)
+    name = f"g{G:g}_v{vaf:g}_s{seed}_d{tau_e_after:g}.h5"
+    path = write(Path(folder) / name, sim, G, M, press)
+    res = identify_record_tv(path, TVOptions())
+    if not res.ok:
+        return {"G": G, "vaf": vaf, "ok": 0.0}
+    m = metrics(res, sim)
+    true_roi = true_roi_start(sim, press)
+    return {
+        "G": G,
+        "vaf": vaf,
+        "ok": 1.0,
+        "dcentre": m["centre_s"] - (M + dM),
+        "before": m["before_rel"] * 100,
+        "after": m["after_rel"] * 100,
+        "after_se": m["after_se_rel"] * 100,
+        # the bound is the shared-delay model's
+        "crb": cramer_rao_after(sim, G, M, dM) * 100
+        if vaf < 100 and tau_e_after == TAU_E
+        else math.nan,
+        "after_sliding": m["after_rel_sliding"] * 100,
+        "dhalf": float(res.roi["t_half_s"]) - (M + dM),
+        "droi": m["roi_start_s"] - true_roi,
+        "roi_both_none": float(math.isnan(true_roi) and math.isnan(m["roi_start_s"])),
+        "window": m["window_s"],
+        "delay_changes": float(res.roi["delay_changes"]),
+        "tau_after": float(res.roi["tau_e_after_s"]),
     }

@@ -59,7 +59,11 @@ def _model_roi_start(G: float, M: float) -> float:
 
 
 def plot_tv(res: TVResult, path: Path) -> Path:
-    """K_p(t) and phi_m(t) with +-2 se bands, M, the press, the model ROI and the data ROI."""
+    """K_p(t) and phi_m(t) with +-2 se bands, M, the press, the model ROI and the data ROI.
+
+    The K_p panel also shows the transition fit's K_p(t) (its levels with +-2 se at the
+    run's ends).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,6 +92,7 @@ def plot_tv(res: TVResult, path: Path) -> Path:
         r0, r1 = res.roi["roi_start_s"], res.roi["roi_end_s"]
         if math.isfinite(r0) and math.isfinite(r1):
             ax.axvspan(r0, max(r1, r0 + 0.1), color="C1", alpha=0.2, label="data ROI")
+    _plot_transition(axes[0], t, res.roi)
     axes[1].axhline(15.0, color="C1", ls=":", lw=1, label="15 deg")
     lo = np.nanpercentile([r["phim_deg"] for r in res.rows], 1)
     axes[1].set_ylim(max(lo - 10, -90), 100)
@@ -98,6 +103,22 @@ def plot_tv(res: TVResult, path: Path) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _plot_transition(ax: Any, t: np.ndarray, roi: dict[str, Any]) -> None:
+    # the transition fit's K_p(t): its sigmoid, or the constant level; +-2 se at both ends
+    a, b = roi["Kp_before"], roi["Kp_after"]
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return
+    if roi["transition"] == 1.0:
+        x = np.clip(roi["rate_per_s"] * (t - roi["t_half_s"]), -50.0, 50.0)
+        k = a + (b - a) / (1.0 + np.exp(-x))
+    else:
+        k = np.full_like(t, a)
+    ax.plot(t, k, color="k", lw=1.2, ls="-.", label="transition fit")
+    for v, se, tt in ((a, roi["Kp_before_se"], t[0]), (b, roi["Kp_after_se"], t[-1])):
+        if math.isfinite(se):
+            ax.errorbar([tt], [v], yerr=[2 * se], color="k", capsize=3, lw=1)
 
 
 def _roi_row(res: TVResult) -> dict[str, Any]:

@@ -39,6 +39,7 @@ from scipy.signal import lfilter
 from app.errors import UserError
 from app.identify.fit import _delay, _filter_coeffs
 from app.identify.record import IdentifyOptions, Window, identify_record
+from app.identify.transition import TransitionOptions, fit_transition
 from app.record.hdf5 import read_record
 
 __all__ = [
@@ -47,7 +48,6 @@ __all__ = [
     "TVOptions",
     "TVResult",
     "first_crossover",
-    "forcing_fit",
     "identify_record_tv",
     "levels",
     "sliding_fit",
@@ -66,6 +66,17 @@ LEVEL_COLUMNS: tuple[str, ...] = (
     "t_half_s",
     "after_from_s",
     "transition",
+    "Ke_before_se",
+    "Ke_after_se",
+    "t_half_se_s",
+    "rate_per_s",
+    "tau_e_before_s",
+    "tau_e_before_se_s",
+    "tau_e_after_s",
+    "tau_e_after_se_s",
+    "delay_changes",
+    "noise_ar_order",
+    "dbic",
 )
 
 #: columns of identification_tv.csv
@@ -103,10 +114,8 @@ class TVOptions:
         Reduced-stability limit of the data ROI [deg].
     base : IdentifyOptions
         The steady-state fit's options (bounds, starts, iterations).
-    min_after_s : float
-        The after-change level is fitted over at least this much data at the record's end [s].
-    min_periods : float
-        A forcing line enters the level fits when the window holds this many of its periods.
+    transition : TransitionOptions
+        The levels before and after the change (`app.identify.transition`).
     """
 
     step_s: float = 0.5
@@ -116,8 +125,7 @@ class TVOptions:
     steady: Window = field(default_factory=lambda: Window(0.0, 30.0))
     limit_deg: float = 15.0
     base: IdentifyOptions = field(default_factory=IdentifyOptions)
-    min_after_s: float = 8.0
-    min_periods: float = 1.0
+    transition: TransitionOptions = field(default_factory=TransitionOptions)
 
 
 @dataclass(frozen=True)
@@ -223,7 +231,7 @@ def first_crossover(
     wb: np.ndarray,
     Kp: np.ndarray,
     Ke: np.ndarray,
-    tau_e: float,
+    tau_e: float | np.ndarray,
     w_nm: float,
     zeta: float,
     w_min: float = 1e-2,
@@ -236,7 +244,7 @@ def first_crossover(
     lightly damped neuromuscular peak can lift ``|H_OL|`` back above 1 near ``w_nm``, and the
     smallest margin would then jump by 100 deg or more from one step to the next). A log grid
     brackets the crossing, bisection in ``ln w`` refines it; the phase is summed from the
-    factors (exactly unwrapped).
+    factors (exactly unwrapped). ``tau_e`` is one delay or one per step.
 
     Returns
     -------
@@ -281,7 +289,7 @@ def _margins_with_se(
     wb: np.ndarray,
     coef: np.ndarray,
     cov: np.ndarray,
-    tau_e: float,
+    tau_e: float | np.ndarray,
     w_nm: float,
     zeta: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -305,6 +313,60 @@ def _margins_with_se(
         var = np.einsum("ni,nij,nj->n", g, cov, g)
         se.append(np.sqrt(np.clip(var, 0.0, None)))
     return wc, pm, se[0], se[1]
+
+
+@dataclass(frozen=True)
+class _Steps:
+    window: float
+    t: np.ndarray
+    centres: np.ndarray
+    coef: np.ndarray
+    cov: np.ndarray
+    vaf: np.ndarray
+    tau: np.ndarray
+
+
+def _windows(
+    t: np.ndarray,
+    e: np.ndarray,
+    u: np.ndarray,
+    tau: np.ndarray,
+    w_nm: float,
+    zeta: float,
+    options: TVOptions,
+    window: float | None = None,
+) -> _Steps | None:
+    """The sliding windows on regressors delayed by ``tau`` (per sample), window by the rule.
+
+    ``window`` given: that length, no choice. None when the run is too short for any.
+    """
+    dt = float(np.median(np.diff(t)))
+    num, den = _filter_coeffs(w_nm, zeta, dt)
+    e0 = np.nan_to_num(e)
+    if np.all(tau == tau[0]):
+        r1 = _delay(lfilter(num[0], den, e0), float(tau[0]), dt)
+        r2 = _delay(lfilter(num[1], den, e0), float(tau[0]), dt)
+    else:
+        r1 = np.interp(t - tau, t, lfilter(num[0], den, e0), left=0.0)
+        r2 = np.interp(t - tau, t, lfilter(num[1], den, e0), left=0.0)
+    lag = round(options.se_lag_s / dt)
+    t_first = max(float(t[0]), 0.0)
+    chosen = None
+    for win in options.window_candidates_s if window is None else (window,):
+        half = round(0.5 * win / dt)
+        lo = t_first + 0.5 * win
+        hi = float(t[-1]) - 0.5 * win + dt
+        if hi <= lo:
+            continue
+        ks = np.arange(math.ceil(lo / options.step_s), math.floor(hi / options.step_s) + 1)
+        tc = ks * options.step_s
+        centres = np.searchsorted(t, tc - 0.5 * dt)
+        coef, cov, vaf = sliding_fit(r1, r2, u, centres, half, lag)
+        rel = np.sqrt(cov[:, 0, 0]) / np.abs(coef[:, 0])
+        chosen = _Steps(win, tc, centres, coef, cov, vaf, tau)
+        if float(np.nanmedian(rel)) <= options.max_rel_se:
+            break
+    return chosen
 
 
 def identify_record_tv(path: str | os.PathLike[str], options: TVOptions) -> TVResult:
@@ -355,38 +417,38 @@ def identify_record_tv(path: str | os.PathLike[str], options: TVOptions) -> TVRe
     t = np.asarray(data["t"], dtype=float)
     e = np.asarray(data["e"], dtype=float)
     u = np.asarray(data["u"], dtype=float)
-    dt = float(np.median(np.diff(t)))
-    num, den = _filter_coeffs(w_nm, zeta, dt)
-    e0 = np.nan_to_num(e)
-    r1 = _delay(lfilter(num[0], den, e0), tau_e, dt)
-    r2 = _delay(lfilter(num[1], den, e0), tau_e, dt)
-    lag = round(options.se_lag_s / dt)
-    t_first = max(float(t[0]), 0.0)
-    chosen = None
-    for win in options.window_candidates_s:
-        half = round(0.5 * win / dt)
-        lo = t_first + 0.5 * win
-        hi = float(t[-1]) - 0.5 * win + dt
-        if hi <= lo:
-            continue
-        ks = np.arange(math.ceil(lo / options.step_s), math.floor(hi / options.step_s) + 1)
-        tc = ks * options.step_s
-        centres = np.searchsorted(t, tc - 0.5 * dt)
-        coef, cov, vaf = sliding_fit(r1, r2, u, centres, half, lag)
-        rel = np.sqrt(cov[:, 0, 0]) / np.abs(coef[:, 0])
-        chosen = (win, tc, centres, coef, cov, vaf)
-        if float(np.nanmedian(rel)) <= options.max_rel_se:
-            break
-    if chosen is None:
+    Kc_all = np.asarray(data["Kc"], dtype=float)
+    wb_all = np.asarray(data["wb"], dtype=float)
+    steps = _windows(t, e, u, np.full_like(t, tau_e), w_nm, zeta, options)
+    if steps is None:
         return fail(
             f"run too short for a {options.window_candidates_s[-1]:g} s window "
             f"(samples from {t[0]:.2f} to {t[-1]:.2f} s)",
             **info,
         )
-    win, tc, centres, coef, cov, vaf = chosen
-    Kc = np.asarray(data["Kc"], dtype=float)[centres]
-    wb = np.asarray(data["wb"], dtype=float)[centres]
-    wc, pm, wc_se, pm_se = _margins_with_se(Kc, wb, coef, cov, tau_e, w_nm, zeta)
+    start = (float(steady.row["K_p"]), float(steady.row["K_p"]) * float(steady.row["tau_L_s"]),
+             tau_e, w_nm, zeta)  # fmt: skip
+    lv = levels(t, e, u, start, steps.t, steps.coef[:, 0], np.sqrt(steps.cov[:, 0, 0]), G,
+                options)  # fmt: skip
+    tau_se = np.full(steps.t.size, se_fixed["tau_e_s"])
+    if lv["delay_changes"] == 1.0:
+        # the pilot's delay moved with its gains: the windows follow it (with the steady delay
+        # after the change they overstate K_p by half and the margin by w_c d tau, ~20 deg),
+        # shifted by the transition fit's change on its sigmoid; before the change they are
+        # as they were
+        x = np.clip(lv["rate_per_s"] * (t - lv["t_half_s"]), -500.0, 500.0)
+        shift = (lv["tau_e_after_s"] - lv["tau_e_before_s"]) / (1.0 + np.exp(-x))
+        moved = _windows(t, e, u, tau_e + shift, w_nm, zeta, options, steps.window)
+        if moved is not None:
+            steps = moved
+            frac = shift[steps.centres] / (lv["tau_e_after_s"] - lv["tau_e_before_s"])
+            tau_se = np.hypot(se_fixed["tau_e_s"], frac * lv["tau_e_after_se_s"])
+    win, tc, centres, coef, cov, vaf = (steps.window, steps.t, steps.centres, steps.coef,
+                                        steps.cov, steps.vaf)  # fmt: skip
+    tau_c = steps.tau[centres]
+    Kc = Kc_all[centres]
+    wb = wb_all[centres]
+    wc, pm, wc_se, pm_se = _margins_with_se(Kc, wb, coef, cov, tau_c, w_nm, zeta)
     Kp, Ke = coef[:, 0], coef[:, 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         tauL = Ke / Kp
@@ -401,14 +463,14 @@ def identify_record_tv(path: str | os.PathLike[str], options: TVOptions) -> TVRe
                 "t_s": float(tc[k]),
                 "K_p": float(Kp[k]),
                 "tau_L_s": float(tauL[k]),
-                "tau_e_s": tau_e,
+                "tau_e_s": float(tau_c[k]),
                 "w_nm_rad_s": w_nm,
                 "zeta_nm": zeta,
                 "wc_rad_s": float(wc[k]),
                 "phim_deg": float(pm[k]),
                 "K_p_se": float(math.sqrt(max(cov[k, 0, 0], 0.0))),
                 "tau_L_s_se": float(tauL_se[k]),
-                "tau_e_s_se": se_fixed["tau_e_s"],
+                "tau_e_s_se": float(tau_se[k]),
                 "w_nm_rad_s_se": se_fixed["w_nm_rad_s"],
                 "zeta_nm_se": se_fixed["zeta_nm"],
                 "wc_rad_s_se": float(wc_se[k]),
@@ -422,7 +484,7 @@ def identify_record_tv(path: str | os.PathLike[str], options: TVOptions) -> TVRe
             }
         )
     roi.update(data_roi(tc, pm, press, options.limit_deg))
-    roi.update(levels(t, r1, r2, u, steady.omega, tc, Kp, np.sqrt(cov[:, 0, 0]), options))
+    roi.update(lv)
     return TVResult(str(p), True, "", rows, roi, **info)
 
 
@@ -466,61 +528,6 @@ def data_roi(
     return out
 
 
-def forcing_fit(
-    t: np.ndarray,
-    r1: np.ndarray,
-    r2: np.ndarray,
-    u: np.ndarray,
-    omega: np.ndarray,
-    min_periods: float = 1.0,
-) -> tuple[float, float, np.ndarray, int]:
-    """``K_p, K_e`` of ``u = K_p r1 + K_e r2`` fitted at the forcing frequencies only.
-
-    ``r1, r2`` are the regressors of `sliding_fit` (the measured error through the
-    neuromuscular filter and its derivative, delayed), computed over the whole record, so the
-    filter's and the delay's memory at the window's edges is exact. The complex amplitudes of
-    all forcing lines and a constant are least-squares fitted to ``r1, r2, u`` over the window
-    (one design: lines are separated without whole periods); ``U_k = K_p R1_k + K_e R2_k`` is
-    then solved over the lines with at least `min_periods` periods in the window. Why: in
-    closed loop the remnant feeds back into ``e``; after the change, to a near double
-    integrator, the remnant-driven drift dominates ``e`` at low frequencies, and a fit over all
-    frequencies in a short window is biased low (finite-sample bias of a regression on
-    regressors driven by the past residuals). At the forcing lines the forcing function, which
-    the remnant is uncorrelated with, drives the signals.
-
-    Returns
-    -------
-    K_p, K_e : float
-    cov : ndarray, shape (2, 2)
-        From the residuals of the complex fit (``2 n - 2`` degrees of freedom).
-    n_lines : int
-        Lines used (nan results below 2).
-    """
-    w = np.asarray(omega, dtype=float)
-    tt = t - t[0]
-    design = np.column_stack((*(np.sin(wk * tt) for wk in w), *(np.cos(wk * tt) for wk in w),
-                              np.ones_like(tt)))  # fmt: skip
-    coef = np.linalg.lstsq(design, np.column_stack((r1, r2, u)), rcond=None)[0]
-    n = w.size
-    # x = a sin + b cos = Re((b - j a) e^{j w t})
-    amp = coef[n : 2 * n] - 1j * coef[:n]
-    use = w * (t[-1] - t[0]) / (2 * math.pi) >= min_periods
-    nan2 = np.full((2, 2), math.nan)
-    if int(use.sum()) < 2:
-        return math.nan, math.nan, nan2, int(use.sum())
-    A = amp[use, :2]
-    A2 = np.vstack((A.real, A.imag))
-    b2 = np.concatenate((amp[use, 2].real, amp[use, 2].imag))
-    beta, *_ = np.linalg.lstsq(A2, b2, rcond=None)
-    dof = b2.size - 2
-    res = b2 - A2 @ beta
-    try:
-        cov = np.linalg.inv(A2.T @ A2) * (float(res @ res) / dof if dof > 0 else math.nan)
-    except np.linalg.LinAlgError:
-        cov = nan2
-    return float(beta[0]), float(beta[1]), cov, int(use.sum())
-
-
 def _sigmoid_end(t: np.ndarray, kp: np.ndarray, se: np.ndarray) -> tuple[float, float]:
     """Centre and 95 % point of a sigmoid fitted to the sliding ``K_p(t)`` (nan if none)."""
     from scipy.optimize import curve_fit
@@ -544,46 +551,57 @@ def _sigmoid_end(t: np.ndarray, kp: np.ndarray, se: np.ndarray) -> tuple[float, 
 
 def levels(
     t: np.ndarray,
-    r1: np.ndarray,
-    r2: np.ndarray,
+    e: np.ndarray,
     u: np.ndarray,
-    omega: np.ndarray,
+    start: tuple[float, float, float, float, float],
     steps_t: np.ndarray,
     steps_kp: np.ndarray,
     steps_se: np.ndarray,
+    G: float,
     options: TVOptions,
 ) -> dict[str, float]:
-    """The pilot's ``K_p, K_e`` before and after the change, at the forcing frequencies.
+    """The pilot's ``K_p, K_e`` before and after the change: `fit_transition` over the run.
 
-    Before: over the steady part (``options.steady``). After: from the end of the change
-    seen in the data -- the 95 % point of a sigmoid fitted to the sliding-window ``K_p(t)``
-    -- to the record's end, but over at least ``options.min_after_s``. The change is
-    significant when ``|K_p after - K_p before|`` exceeds twice its standard error.
+    The sigmoid fitted to the sliding-window ``K_p(t)`` (else the CE's rate ``G`` and the
+    middle of the allowed span) starts the pilot's centre and rate; the steady fit starts
+    the rest. When BIC prefers the constant pilot, before and after are its level,
+    ``transition = 0`` and the change's times are nan.
 
     Returns
     -------
     dict
-        ``Kp_before, Kp_before_se, Ke_before, Kp_after, Kp_after_se, Ke_after, t_half_s,
-        after_from_s, transition`` (1.0 significant, 0.0 not, nan unknown).
+        The `LEVEL_COLUMNS`: ``t_half_s`` the pilot's centre ``c``, ``after_from_s`` its 95 %
+        point ``c + ln 19 / r`` (at most the record's end), ``transition`` 1.0 when the
+        sigmoid pilot has the lower BIC, ``dbic`` = BIC(change) - BIC(constant),
+        ``delay_changes`` 1.0 when BIC lets the delay move with the gains (``tau_e before,
+        after``; equal otherwise); all nan when the fit failed.
     """
-    out: dict[str, float] = {}
-    t_last = float(t[-1])
-    spans = {"before": (options.steady.start_s, options.steady.end_s)}
+    out: dict[str, float] = dict.fromkeys(LEVEL_COLUMNS, math.nan)
     centre, end95 = _sigmoid_end(steps_t, steps_kp, steps_se)
-    start = end95 if math.isfinite(end95) else t_last - options.min_after_s
-    start = max(min(start, t_last - options.min_after_s), options.steady.end_s)
-    spans["after"] = (start, t_last)
-    for name, (a, b) in spans.items():
-        m = (t >= a) & (t <= b) & np.isfinite(r1) & np.isfinite(r2) & np.isfinite(u)
-        kp, ke, cov, _ = forcing_fit(t[m], r1[m], r2[m], u[m], omega, options.min_periods)
-        out[f"Kp_{name}"] = kp
-        out[f"Kp_{name}_se"] = float(math.sqrt(cov[0, 0])) if cov[0, 0] >= 0 else math.nan
-        out[f"Ke_{name}"] = ke
-    out["t_half_s"] = centre
-    out["after_from_s"] = start
-    d = out["Kp_after"] - out["Kp_before"]
-    se = math.hypot(out["Kp_after_se"], out["Kp_before_se"])
-    out["transition"] = (
-        float(abs(d) > 2 * se) if math.isfinite(d) and math.isfinite(se) else math.nan
-    )
+    rate = math.log(19.0) / (end95 - centre) if end95 > centre else G
+    fit = fit_transition(t, e, u, start, centre, rate, options.transition)
+    if not fit.ok:
+        return out
+    p, se = fit.params, fit.se
+    out.update(noise_ar_order=float(fit.ar_order), dbic=fit.bic_change - fit.bic_constant)
+    if not fit.changed:
+        c = fit.constant
+        for name in ("before", "after"):
+            out.update({f"Kp_{name}": c["K_p"], f"Kp_{name}_se": c["K_p_se"],
+                        f"Ke_{name}": c["K_e"], f"Ke_{name}_se": c["K_e_se"],
+                        f"tau_e_{name}_s": c["tau_e_s"],
+                        f"tau_e_{name}_se_s": c["tau_e_s_se"]})  # fmt: skip
+        out.update(transition=0.0, delay_changes=0.0)
+        return out
+    for k in ("Kp_before", "Kp_after", "Ke_before", "Ke_after"):
+        out[k] = p[k]
+        out[f"{k}_se"] = se[k]
+    for k in ("before", "after"):
+        out[f"tau_e_{k}_s"] = p[f"tau_e_{k}_s"]
+        out[f"tau_e_{k}_se_s"] = se[f"tau_e_{k}_s"]
+    out.update(
+        t_half_s=p["centre_s"], t_half_se_s=se["centre_s"], rate_per_s=p["rate_per_s"],
+        after_from_s=min(p["centre_s"] + math.log(19.0) / p["rate_per_s"], float(t[-1])),
+        transition=1.0, delay_changes=float(fit.delay_changes),
+    )  # fmt: skip
     return out
