@@ -116,7 +116,7 @@ def test_a_delay_that_grows_with_the_change(tmp_path, G, vaf):
     assert abs(roi["Kp_after"] / tv_sim.PILOT2[0] - 1) <= 2.5 * roi["Kp_after_se"] / 0.9, roi
     assert roi["t_half_s"] == pytest.approx(M + DM, abs=1.0), roi
     # the windows follow the moving delay: with the steady one they put K_p after the change
-    # 50-70 % high over 10 seeds, with it -3 to -14 % (sd 6 % at VAF 95, 22 % at 80;
+    # 50-70 % high over 10 seeds, with it -3 to -15 % (sd 8-9 % at VAF 95, 25-29 % at 80;
     # docs/identify_tv.md)
     t = np.array([r["t_s"] for r in res.rows])
     kp = np.array([r["K_p"] for r in res.rows])
