@@ -23,6 +23,10 @@ the time-invariant fit; ``tau_L``, ``w_c`` and ``phi_m`` get theirs by the delta
 Window length (the variance / time-resolution trade-off) is chosen per record by a stated
 rule, not by hand: the shortest of ``window_candidates_s`` whose median relative standard
 error of ``K_p`` over the steps is at most ``max_rel_se``.
+
+The levels before and after the change (roi_tv.csv) come from `app.identify.transition`, one
+fit over the whole run; when it finds that the pilot's delay moved with its gains, the
+windows are computed again on that moving delay.
 """
 
 from __future__ import annotations

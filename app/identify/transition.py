@@ -5,7 +5,7 @@ levels after the change rest on the few seconds between the change and the run's
 ``tau_e, w_nm, zeta_nm`` held at the steady part's estimate. After the change (DYN2's pilot,
 ``tau_L`` near 1 s) ``K_p`` is the small real part of a nearly imaginary ``H_p``, so an error
 of the fixed delay moves it by ``K_e w^2 d tau``; that error, not the data, made most of the
-after-level's spread (27 % sd at VAF 80 % against a Cramer-Rao bound of 11-15 %,
+after-level's spread (27 % sd at VAF 80 % against a Cramer-Rao bound of 13-15 %,
 docs/identify_tv.md).
 
 Here the whole measurement is fitted at once, the way the seed describes the adaptation
@@ -22,20 +22,22 @@ by the lead-dominated part after it. The seed's Verbal Adjustment Rules (Table 1
 DYN2 a longer delay than DYN1 (0.323 against 0.183 s), so a second model lets the delay move
 on the gains' sigmoid too (``tau_e before, after``: ten parameters); BIC chooses between the
 two (one parameter more costs ``ln N``, about 8.5: a constant delay stays shared unless the
-data clearly say otherwise, and keeps the smaller variance of ``K_p`` after). The remnant ``v`` is coloured (and fed back through the
-loop), so the fit is a prediction-error one with an autoregressive noise model (the
-direct approach of closed-loop identification, consistent and efficient when the noise model
-is right): residuals are whitened by ``A(q)``, whose order is chosen by BIC (0-12) on the
-first, unwhitened pass, then the fit is repeated twice with the whitening re-estimated. The
-four levels enter linearly and are projected out (variable projection), so the nonlinear
-search is over five parameters.
+data clearly say otherwise, and keeps the smaller variance of ``K_p`` after).
+
+The remnant ``v`` is coloured (and fed back through the loop), so the fit is a
+prediction-error one with an autoregressive noise model (the direct approach of closed-loop
+identification, consistent and efficient when the noise model is right): residuals are
+whitened by ``A(q)``, whose order is chosen by BIC (0-12) on the residuals of an unwhitened
+search, then the search is repeated twice with the whitening re-estimated (the moving-delay
+and the constant model start from the shared model's whitening, one search less). The four
+levels enter linearly and are projected out (variable projection), so the nonlinear search
+is over five (six) parameters.
 
 Whether the pilot changed at all is decided by BIC between the better of these and the
 constant pilot (``K_p, K_e, tau_e, w_nm, zeta_nm``), not by a test at one ``c``: the centre is
 searched, and a 2-se test at the best centre would find changes in noise. Each of the three
 models gets its own noise model (order by BIC), so the comparison is between likelihoods of
-system and noise together.
-Standard errors: Gauss-Newton, ``s^2 (J^T J)^+`` of the whitened residuals (their
+system and noise together. Standard errors: Gauss-Newton, ``s^2 (J^T J)^+`` of the whitened residuals (their
 autocorrelation is removed by the whitening, so no Newey-West correction is needed).
 """
 
