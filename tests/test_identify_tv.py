@@ -209,6 +209,7 @@ def test_cli_time_varying(tmp_path, identified):
     out = tmp_path / "out"
     p = cli("identify", str(d), "--time-varying", "--out", str(out), "--jobs", "1", timeout=300)
     assert "identified 1 of 2 records" in p.stdout
+    assert "K_p " in p.stdout and " -> " in p.stdout and "centred at 37." in p.stdout
     assert "bad.h5" in p.stderr and "Traceback" not in p.stderr
     with (out / "roi_tv.csv").open(newline="") as f:
         rows = {Path(r["record"]).name: r for r in csv.DictReader(f)}

@@ -34,7 +34,8 @@ def run_tv(args: argparse.Namespace, records: Sequence[Path]) -> int:
             print(
                 f"{r.record}: window {r.rows[0]['window_s']:g} s, data ROI "
                 f"{roi['roi_start_s']:.1f} to {roi['roi_end_s']:.1f} s, "
-                f"min phi_m {roi['phim_min_deg']:.1f} deg at {roi['t_phim_min_s']:.1f} s"
+                f"min phi_m {roi['phim_min_deg']:.1f} deg at {roi['t_phim_min_s']:.1f} s, "
+                + _levels_text(roi)
             )
         else:
             print(f"trackexp identify: {r.message}", file=sys.stderr)
@@ -44,3 +45,20 @@ def run_tv(args: argparse.Namespace, records: Sequence[Path]) -> int:
         print("trackexp identify: error: no record could be identified", file=sys.stderr)
         return 2
     return 0
+
+
+def _levels_text(roi: dict[str, float]) -> str:
+    # the transition fit's verdict, in the words of the roi_tv.csv columns
+    if roi["transition"] == 1.0:
+        delay = (
+            f", tau_e {roi['tau_e_before_s']:.3f} -> {roi['tau_e_after_s']:.3f} s"
+            if roi["delay_changes"] == 1.0
+            else ""
+        )
+        return (
+            f"K_p {roi['Kp_before']:.2f} -> {roi['Kp_after']:.2f} "
+            f"(+-{roi['Kp_after_se']:.2f}) centred at {roi['t_half_s']:.1f} s{delay}"
+        )
+    if roi["transition"] == 0.0:
+        return f"no change of the pilot (K_p {roi['Kp_before']:.2f})"
+    return "transition fit failed"
