@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from app.dynamics.sigmoid import sigmoid
 from app.errors import UserError
 from app.identify.batch import default_jobs, single_thread_blas
 from app.identify.summary import write_table
@@ -111,8 +112,7 @@ def _plot_transition(ax: Any, t: np.ndarray, roi: dict[str, Any]) -> None:
     if not (math.isfinite(a) and math.isfinite(b)):
         return
     if roi["transition"] == 1.0:
-        x = np.clip(roi["rate_per_s"] * (t - roi["t_half_s"]), -50.0, 50.0)
-        k = a + (b - a) / (1.0 + np.exp(-x))
+        k = sigmoid(t, a, b, roi["rate_per_s"], roi["t_half_s"])
     else:
         k = np.full_like(t, a)
     ax.plot(t, k, color="k", lw=1.2, ls="-.", label="transition fit")

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from app.dynamics.sigmoid import sigmoid_weight
 from app.errors import UserError
 from app.identify.fit import _delay, _filter_coeffs
 from app.identify.record import IdentifyOptions, Window, identify_record
@@ -440,8 +441,9 @@ def identify_record_tv(path: str | os.PathLike[str], options: TVOptions) -> TVRe
         # after the change they overstate K_p by half and the margin by w_c d tau, ~20 deg),
         # shifted by the transition fit's change on its sigmoid; before the change they are
         # as they were
-        x = np.clip(lv["rate_per_s"] * (t - lv["t_half_s"]), -500.0, 500.0)
-        shift = (lv["tau_e_after_s"] - lv["tau_e_before_s"]) / (1.0 + np.exp(-x))
+        shift = (lv["tau_e_after_s"] - lv["tau_e_before_s"]) * sigmoid_weight(
+            t, lv["rate_per_s"], lv["t_half_s"]
+        )
         moved = _windows(t, e, u, tau_e + shift, w_nm, zeta, options, steps.window)
         if moved is not None:
             steps = moved

@@ -50,6 +50,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
+from app.dynamics.sigmoid import sigmoid_weight
 from app.identify.fit import _filter_coeffs
 
 __all__ = ["TransitionFit", "TransitionOptions", "ar_whitener", "fit_transition"]
@@ -153,10 +154,6 @@ def ar_whitener(r: np.ndarray, max_order: int) -> np.ndarray:
     return best[1]
 
 
-def _sigmoid(t: np.ndarray, c: float, rate: float) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-np.clip(rate * (t - c), -500.0, 500.0)))
-
-
 class _Problem:
     """The regressors of one record and the whitened least squares over them.
 
@@ -192,7 +189,7 @@ class _Problem:
             tau_t = np.full_like(self.tm, tau)
         else:
             c, lr, *taus, w, z = x
-            s = _sigmoid(self.tm, c, math.exp(lr))
+            s = sigmoid_weight(self.tm, math.exp(lr), c)
             tau_t = taus[0] + (taus[-1] - taus[0]) * s
         x1, x2 = self._filtered(w, z)
         r1 = np.interp(self.tm - tau_t, self.t, x1, left=0.0)
